@@ -1,0 +1,63 @@
+"""The paper's constants in one place, and paths resolved from the package location.
+
+Every number here is either stated in the paper (section given) or is a documented
+choice of ours where the paper is silent.  Import from here instead of repeating a literal.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+# --- time and horizon (Sec. III-A) ---------------------------------------------------------
+DT = 0.05            # control period [s]
+H = 20               # action-chunk horizon (1.0 s)
+ACT_DIM = 3          # [v_x, v_y, omega], body frame
+CHUNK_DIM = H * ACT_DIM
+K = 3                # obstacles kept in the observation
+OBS_DIM = 24         # 3 goal + 3 ego + 5K obstacles + 3 previous command
+
+# --- robot and task (Sec. V-A) -------------------------------------------------------------
+R_ROB = 0.2          # robot disk radius [m]
+D_SAFE = 0.2         # MPC safety margin around each obstacle [m]
+V_MAX = 1.0          # |v_x|, |v_y| chassis limit [m/s]
+W_MAX = 1.0          # |omega| chassis limit [rad/s] (our choice; the expert commands 0)
+GOAL_TOL = 0.1       # success radius [m]
+TAU_V = 0.1          # first-order velocity time constant of the chassis [s] (our choice)
+MAX_TIME_S = 15.0    # default episode time limit [s]
+
+# --- learning (Sec. III-B, V-A) ------------------------------------------------------------
+GAMMA_SCALE = 10.0   # action amplification before flow matching
+LAMBDA_PHYS = 10.0   # weight of the kinematic state loss, Eq. (9)
+HIDDEN = 1024        # width of each of the three hidden layers
+N_HIDDEN_LAYERS = 3
+FOURIER_DIM = 64     # Gaussian Fourier projection of the flow time
+
+# --- inference and execution (Sec. III-C, VI-A) -------------------------------------------
+F_PLAN = 10          # perception / planning rate [Hz]
+F_CTRL = 20          # chassis control rate [Hz]
+E = F_CTRL // F_PLAN # commands executed per chunk before replanning
+M = 2                # parallel latent candidates
+SELECT_MARGIN = D_SAFE  # inflated safety margin used by the feasibility selector [m]
+
+# --- observation dummies (our choice, documented in pierflow.observation) ------------------
+DUMMY_DIST = 5.0     # surface distance of a padded (absent) obstacle [m]
+
+# --- seed ranges: scenario families never overlap ------------------------------------------
+SEED_BASE = {"train": 0, "val": 10_000_000, "eval": 20_000_000}
+SEED_SPAN = 10_000_000
+
+# --- paths ---------------------------------------------------------------------------------
+PACKAGE_DIR = Path(__file__).resolve().parent
+REPO_DIR = PACKAGE_DIR.parent
+DATA_DIR = REPO_DIR / "data"
+RESULTS_DIR = REPO_DIR / "results"
+
+
+def quick() -> bool:
+    """True when ``PIERFLOW_QUICK=1``: long loops shrink, results stay real runs."""
+    return os.environ.get("PIERFLOW_QUICK", "0") not in ("", "0", "false", "False")
+
+
+def quick_or(full, small):
+    """``small`` in quick mode, ``full`` otherwise."""
+    return small if quick() else full
