@@ -37,3 +37,29 @@ def setup(seed: int = 0, verbose: bool = True) -> None:
 def scale(full, small):
     """``full`` normally, ``small`` in quick mode (for loop sizes in notebook cells)."""
     return small if quick() else full
+
+
+def environment_report() -> dict:
+    """Print (and return) versions, quick mode, threads and the available CasADi solvers."""
+    import importlib
+    import platform
+    report = {"python": platform.python_version(), "quick mode": quick()}
+    for name in ("numpy", "torch", "casadi", "matplotlib", "meshcat", "safetensors"):
+        try:
+            report[name] = importlib.import_module(name).__version__
+        except Exception as exc:  # noqa: BLE001 - a report, not a failure
+            report[name] = f"missing ({exc.__class__.__name__})"
+    try:
+        import torch
+        report["torch threads"] = torch.get_num_threads()
+        report["cuda"] = torch.cuda.is_available()
+    except ImportError:
+        pass
+    try:
+        import casadi
+        report["casadi solvers"] = [s for s in ("ipopt", "fatrop") if casadi.has_nlpsol(s)]
+    except ImportError:
+        pass
+    for k, v in report.items():
+        print(f"{k:>16}: {v}")
+    return report

@@ -106,6 +106,7 @@ def draw_observation(view, ax=None):
     d_g, cg, sg = view.obs[0:3]
     ax.annotate("", xy=(d_g * cg, d_g * sg), xytext=(0, 0),
                 arrowprops=dict(arrowstyle="->", color=GOAL_COLOR, lw=2))
+    ax.plot(d_g * cg, d_g * sg, "*", color=GOAL_COLOR, ms=14, mec="k")
     ax.text(d_g * cg, d_g * sg, "  goal", color=GOAL_COLOR)
     draw_robot([0, 0, 0], ax)
     import matplotlib.patches as mp
@@ -132,4 +133,51 @@ def show_observation_vector(obs, ax=None):
     ax.set_xticks(range(len(obs)))
     ax.set_xticklabels(FEATURE_NAMES, rotation=90, fontsize=7)
     ax.set_title("the 24 entries of S_t")
+    return ax
+
+
+def draw_scenario_grid(scenarios, cols: int = 3, size: float = 3.0):
+    """Several scenarios side by side (start, goal, obstacles with velocity arrows)."""
+    import matplotlib.pyplot as plt
+    rows = int(np.ceil(len(scenarios) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(size * cols, size * rows), squeeze=False)
+    for ax, s in zip(axes.flat, scenarios):
+        draw_scenario(s, ax)
+        ax.set_xlabel("")
+        ax.set_ylabel("")
+    for ax in list(axes.flat)[len(scenarios):]:
+        ax.axis("off")
+    fig.tight_layout()
+    return fig
+
+
+def plot_step_response(ax=None, seconds: float = 1.0, command=1.0):
+    """The chassis' first-order velocity lag: the response of v_x to a step command."""
+    from .sim import LAG, TAU_V, chassis_step
+    ax = _ax(ax, equal=False)
+    n = int(round(seconds / 0.05))
+    s = np.zeros(6)
+    v = [0.0]
+    for _ in range(n):
+        s = chassis_step(s, np.array([command, 0.0, 0.0]))
+        v.append(s[3])
+    t = np.arange(n + 1) * 0.05
+    ax.step(t, [0] + [command] * n, where="post", color="gray", ls="--", label="command $v_x^c$")
+    ax.plot(t, v, "o-", label=f"body velocity $v_x$ (lag {LAG:.3f} per step)")
+    ax.plot(t, command * (1 - np.exp(-t / TAU_V)), ":", color="k", label=rf"$1-e^{{-t/\tau}}$, $\tau$={TAU_V} s")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("m/s")
+    ax.legend()
+    ax.set_title("chassis response to a step command")
+    return ax
+
+
+def draw_episode(scenario, result, ax=None, title=None, every: int = 10):
+    """An episode: the scenario at t = 0, obstacle tracks, and the robot's trajectory."""
+    ax = draw_scenario(scenario, ax, title=title or f"{scenario.id}: {result.outcome}")
+    T = result.time_s
+    for o in scenario.obstacles:
+        ax.plot([o[0], o[0] + o[2] * T], [o[1], o[1] + o[3] * T], "-", color=OBST_COLOR, alpha=0.3)
+    draw_obstacles(scenario.obstacles_at(T), ax, margin=0, arrows=False, alpha=0.4)
+    draw_trajectory(result.trajectory, ax, every=every)
     return ax

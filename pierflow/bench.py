@@ -1,0 +1,362 @@
+"""The benchmark of Table II: controllers on the same held-out scenarios, one outcome each.
+
+Every controller runs the same list of scenarios: ``N`` consecutive members of the
+evaluation family (``scenarios.suite("eval", N, start=S)``, seeds disjoint from training) or
+the cases of a scenario file.  Each episode ends in exactly one outcome (``sim``: collision,
+success or timeout, checked in that order after every 0.05 s step, collisions swept).
+
+How episodes are run (the outcome does not depend on it; ``tests/test_bench.py`` checks):
+
+* learned controllers (``controller.learned``) step all episodes in lockstep with
+  ``sim.run_batch``: one batched network call per planning instant across every episode
+  still running.  This is an evaluation speed-up only; their *latency* is the single-query
+  latency protocol of ``pierflow.latency``, measured beside the run.
+* MPC and CBF (one optimisation per episode and step) run episode by episode
+  (``sim.run_episode``) in ``workers`` parallel processes, each loading its own controller.
+
+Per controller the summary holds counts, rates (fractions) with 95 % Wilson intervals,
+the freezing-robot timeouts apart (``frozen_rate``), the mean over episodes of each
+episode's minimum clearance (surface distance, metres; negative for a collision), mean time
+and path of the successful episodes, the latency blocks, and the wall time of the run.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import multiprocessing as mp
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import latency as lat
+from .config import quick_or
+from .controller import parse_names
+from .errors import PierflowError
+from .io import atomic_write_json, atomic_write_text
+from .scenarios import load as load_scenarios
+from .scenarios import suite
+from .sim import OUTCOMES, run_batch, run_episode
+from .stats import machine_info, summarize_ms, wilson
+
+RESULTS_VERSION = 1
+NON_LEARNED_MODE = "parallel"
+LEARNED_MODE = "lockstep"
+
+
+class BenchError(PierflowError):
+    """Bad benchmark input (arguments, results files)."""
+
+
+# ----------------------------------------------------------------------------------------
+# scenarios
+# ----------------------------------------------------------------------------------------
+def ids_digest(scenarios) -> str:
+    """A short fingerprint of the scenario list (ids and numbers), to check results agree."""
+    h = hashlib.sha256()
+    for s in scenarios:
+        h.update(json.dumps(s.to_dict(), sort_keys=True).encode())
+    return h.hexdigest()[:16]
+
+
+def evaluation_suite(episodes: int, seed: int = 0):
+    """``episodes`` evaluation-family cases from index ``seed``, and their ``scenarios`` block."""
+    if episodes < 1 or seed < 0:
+        raise BenchError("--episodes must be >= 1 and --seed >= 0")
+    scen = suite("eval", episodes, start=seed)
+    return scen, {"source": f"eval family, indices {seed}..{seed + episodes - 1}", "family": "eval",
+                  "start": seed, "count": len(scen), "digest": ids_digest(scen)}
+
+
+def file_suite(path):
+    """The cases of a scenario file (validated; ``ScenarioError`` names what is wrong)."""
+    scen = load_scenarios(path)
+    if not scen:
+        raise BenchError(f"scenario file {path}: holds no scenarios")
+    return scen, {"source": str(path), "count": len(scen), "digest": ids_digest(scen)}
+
+
+# ----------------------------------------------------------------------------------------
+# running episodes
+# ----------------------------------------------------------------------------------------
+_WORKER = {}
+
+
+def _worker_init(name, kwargs, threads):
+    lat.set_threads(threads)
+    _WORKER["controller"] = lat.load(name, **kwargs)
+    _WORKER["name"] = name
+
+
+def _worker_episode(scenario):
+    ctrl = _WORKER["controller"]
+    res = run_episode(scenario, ctrl)
+    return res.row(_WORKER["name"]), res.latency_ms
+
+
+def _progress_bar(total, desc, enabled):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+    return tqdm(total=total, desc=desc, unit="ep", leave=False)
+
+
+def evaluate(name: str, scenarios, workers: int = 2, controller_kwargs: dict | None = None,
+             mode: str = "auto", batch_size: int | None = None, progress: bool = True) -> tuple[list, dict]:
+    """Run controller ``name`` on every scenario; returns ``(rows, info)``.
+
+    ``rows`` are the per-episode rows of the results JSON, in scenario order.  ``mode``:
+    ``"auto"`` (lockstep for learned controllers, parallel processes for the others),
+    ``"lockstep"``, ``"parallel"`` or ``"sequential"`` (one process, ``run_episode``).
+    ``info`` says how it ran (mode, workers, wall time, and for episode-wise runs the
+    closed-loop per-plan latency measured inside the run).
+    """
+    kwargs = dict(controller_kwargs or {})
+    t0 = time.perf_counter()
+    if mode == "auto":
+        probe = lat.load(name, **kwargs)
+        mode = LEARNED_MODE if probe.learned else NON_LEARNED_MODE
+    else:
+        probe = None
+    bar = _progress_bar(len(scenarios), name, progress)
+    info = {"mode": mode}
+    plan_ms: list = []
+    if mode == "lockstep":
+        ctrl = probe or lat.load(name, **kwargs)
+        rows = []
+        size = batch_size or len(scenarios)
+        for i in range(0, len(scenarios), size):
+            part = scenarios[i:i + size]
+            res = run_batch(part, ctrl, progress=(bar.update if bar else None))
+            rows += [r.row(name) for r in res]
+        info["batch_size"] = size
+    elif mode == "sequential" or (mode == "parallel" and workers <= 1):
+        ctrl = probe or lat.load(name, **kwargs)
+        rows = []
+        for s in scenarios:
+            r = run_episode(s, ctrl)
+            rows.append(r.row(name))
+            plan_ms += r.latency_ms
+            if bar:
+                bar.update(1)
+        info["workers"] = 1
+    elif mode == "parallel":
+        del probe
+        ctx = mp.get_context("spawn")
+        rows = []
+        with ctx.Pool(workers, initializer=_worker_init, initargs=(name, kwargs, 1)) as pool:
+            for row, ms in pool.imap(_worker_episode, scenarios, chunksize=1):
+                rows.append(row)
+                plan_ms += ms
+                if bar:
+                    bar.update(1)
+        info["workers"] = workers
+    else:
+        raise BenchError(f"unknown evaluation mode {mode!r}")
+    if bar:
+        bar.close()
+    info["wall_s"] = round(time.perf_counter() - t0, 3)
+    if plan_ms:
+        info["closed_loop_latency_ms"] = summarize_ms(plan_ms)
+    return rows, info
+
+
+# ----------------------------------------------------------------------------------------
+# metrics
+# ----------------------------------------------------------------------------------------
+def summarize(rows) -> dict:
+    """Counts, rates with 95 % Wilson intervals, clearance, time and path of one controller."""
+    n = len(rows)
+    outcomes = [r["outcome"] for r in rows]
+    bad = [o for o in outcomes if o not in OUTCOMES]
+    if bad:
+        raise BenchError(f"episode outcome(s) {sorted(set(bad))} not in {OUTCOMES}")
+    out = {"episodes": n}
+    for o in OUTCOMES:
+        c = outcomes.count(o)
+        out[o] = c
+        out[f"{o}_rate"] = round(c / n, 6) if n else None
+        out[f"{o}_ci95"] = list(wilson(c, n))
+    frozen = sum(bool(r.get("frozen")) for r in rows)
+    out["frozen"] = frozen
+    out["frozen_rate"] = round(frozen / n, 6) if n else None
+    clear = np.array([r["min_clearance_m"] for r in rows if r["min_clearance_m"] is not None], float)
+    out["min_clearance_m"] = round(float(clear.mean()), 4) if clear.size else None
+    out["min_clearance_worst_m"] = round(float(clear.min()), 4) if clear.size else None
+    succ = [r for r in rows if r["outcome"] == "success"]
+    out["success_time_s"] = round(float(np.mean([r["time_s"] for r in succ])), 4) if succ else None
+    out["success_path_m"] = round(float(np.mean([r["path_m"] for r in succ])), 4) if succ else None
+    return out
+
+
+# ----------------------------------------------------------------------------------------
+# the benchmark
+# ----------------------------------------------------------------------------------------
+def run(names, scenarios, source: dict, workers: int = 2, latency_queries: int | None = None,
+        controller_kwargs: dict | None = None, mode: str = "auto", batch_size: int | None = None,
+        latency_threads: int = 1, progress: bool = True, log=print) -> dict:
+    """Benchmark controllers ``names`` on ``scenarios``; returns the results document (DESIGN.md).
+
+    ``latency_queries`` (default 200, 40 in quick mode; 0 skips) single-query decisions per
+    controller are timed by the latency protocol after its episodes.
+    """
+    controller_kwargs = controller_kwargs or {}
+    latency_queries = quick_or(200, 40) if latency_queries is None else latency_queries
+    doc = {"version": RESULTS_VERSION, "machine": machine_info(), "scenarios": dict(source),
+           "protocol": {"outcomes": list(OUTCOMES), "rates": "fractions, 95 % Wilson intervals",
+                        "min_clearance_m": "mean over episodes of the episode's minimum surface distance",
+                        "latency": lat.protocol(latency_queries, lat.WARMUP_MIN, 0, latency_threads),
+                        "evaluation": {"learned": "lockstep (sim.run_batch)",
+                                       "other": f"sim.run_episode in {workers} processes"}},
+           "controllers": {}, "episodes": []}
+    for name in names:
+        kwargs = controller_kwargs.get(name, {})
+        rows, info = evaluate(name, scenarios, workers=workers, controller_kwargs=kwargs, mode=mode,
+                              batch_size=batch_size, progress=progress)
+        summary = summarize(rows)
+        summary.update(info)
+        if latency_queries:
+            before = lat.set_threads(None)
+            block = lat.controller_block(lat.load(name, **kwargs), latency_queries, threads=latency_threads)
+            lat.set_threads(before)
+            summary["latency_ms"] = block["latency_ms"]
+            summary["network_ms"] = block["network_ms"]
+            summary["latency_threads"] = block["threads"]
+        else:
+            summary["latency_ms"] = summary["network_ms"] = None
+        if kwargs:
+            summary["controller_kwargs"] = {k: str(v) for k, v in kwargs.items()}
+        doc["controllers"][name] = summary
+        doc["episodes"] += rows
+        if log:
+            lm = summary["latency_ms"]
+            lt = f", latency mean {lm['mean']:.3f} ms p95 {lm['p95']:.3f} ms" if lm else ""
+            log(f"{name:>22}: success {100 * summary['success_rate']:.2f} %  collision "
+                f"{100 * summary['collision_rate']:.2f} %  timeout {100 * summary['timeout_rate']:.2f} % "
+                f"(frozen {summary['frozen']})  clearance {summary['min_clearance_m']} m{lt}  "
+                f"[{summary['episodes']} episodes, {summary['mode']}, {summary['wall_s']:.1f} s]")
+    doc["machine"]["torch_threads"] = lat.set_threads(None)
+    return doc
+
+
+def check_results(doc) -> dict:
+    """Validate a results document (schema of DESIGN.md); returns it or raises ``BenchError``."""
+    if not isinstance(doc, dict) or doc.get("version") != RESULTS_VERSION:
+        raise BenchError("results: not a version-1 benchmark document")
+    for key in ("machine", "scenarios", "controllers", "episodes"):
+        if key not in doc:
+            raise BenchError(f"results: missing field '{key}'")
+    count = doc["scenarios"].get("count")
+    for name, c in doc["controllers"].items():
+        for key in ("episodes", "success_rate", "collision_rate", "timeout_rate", "min_clearance_m",
+                    "latency_ms"):
+            if key not in c:
+                raise BenchError(f"results: controller '{name}' lacks '{key}'")
+        rows = [r for r in doc["episodes"] if r["controller"] == name]
+        if len(rows) != c["episodes"] or (count is not None and len(rows) != count):
+            raise BenchError(f"results: controller '{name}' has {len(rows)} episode rows, "
+                             f"summary says {c['episodes']}, scenarios {count}")
+        ids = [r["scenario"] for r in rows]
+        if len(set(ids)) != len(ids):
+            raise BenchError(f"results: controller '{name}' has repeated scenarios")
+        if abs(c["success_rate"] + c["collision_rate"] + c["timeout_rate"] - 1.0) > 1e-4:
+            raise BenchError(f"results: controller '{name}' rates do not sum to 1")
+    return doc
+
+
+def load_results(path) -> dict:
+    try:
+        doc = json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise BenchError(f"results file {path}: cannot read ({exc.strerror})") from None
+    except json.JSONDecodeError as exc:
+        raise BenchError(f"results file {path}: not valid JSON ({exc.msg})") from None
+    return check_results(doc)
+
+
+def merge(docs) -> dict:
+    """One results document from several runs on the same scenarios (later runs win)."""
+    if not docs:
+        raise BenchError("merge: nothing to merge")
+    digests = {d["scenarios"].get("digest") for d in docs}
+    if len(digests) != 1:
+        raise BenchError("merge: the results were run on different scenarios")
+    out = json.loads(json.dumps(docs[0]))
+    out["controllers"], out["episodes"] = {}, []
+    for d in docs:
+        for name, c in d["controllers"].items():
+            out["controllers"][name] = c
+    for name in out["controllers"]:
+        src = [d for d in docs if name in d["controllers"]][-1]
+        out["episodes"] += [r for r in src["episodes"] if r["controller"] == name]
+    return check_results(out)
+
+
+def write_outputs(doc, out=None, md=None, figure=None, log=print) -> None:
+    """Write the results JSON, the markdown table and the figure (each atomically)."""
+    from . import viz_bench
+    if out:
+        atomic_write_json(out, doc)
+        log(f"wrote results of {len(doc['controllers'])} controller(s) x {doc['scenarios']['count']} "
+            f"episodes to {out}")
+    if md:
+        atomic_write_text(md, viz_bench.markdown_table(doc))
+        log(f"wrote the markdown table to {md}")
+    if figure:
+        viz_bench.save_figure(viz_bench.figure_benchmark(doc), figure)
+        log(f"wrote the success-vs-latency figure to {figure}")
+
+
+# ----------------------------------------------------------------------------------------
+# command line
+# ----------------------------------------------------------------------------------------
+def add_cli(sub) -> None:
+    p = sub.add_parser("bench", help="benchmark controllers on the same scenarios (Table II)",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--controllers", required=True, help="comma-separated, e.g. pierflow,mpc,cbf,bc,ddpm,ddim")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--episodes", type=int, help="evaluation-family cases")
+    src.add_argument("--scenarios", help="a scenario JSON file instead of the family")
+    p.add_argument("--seed", type=int, default=0, help="first evaluation-family index (with --episodes)")
+    p.add_argument("--workers", type=int, default=2, help="processes for MPC / CBF episodes")
+    p.add_argument("--batch-size", type=int, default=None, help="lockstep batch (default: all episodes)")
+    p.add_argument("--latency-queries", type=int, default=None,
+                   help="single-query decisions timed per controller (default 200; 0 skips)")
+    p.add_argument("--checkpoint", action="append", help="NAME=PATH (repeatable) or PATH for one controller")
+    p.add_argument("--out", required=True, help="results JSON")
+    p.add_argument("--md", help="also write the markdown table here")
+    p.add_argument("--figure", help="also write the success-vs-latency figure here (.png)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cli)
+
+    m = sub.add_parser("bench-merge", help="merge benchmark results run on the same scenarios")
+    m.add_argument("results", nargs="+")
+    m.add_argument("--out", required=True)
+    m.add_argument("--md")
+    m.add_argument("--figure")
+    m.set_defaults(func=_cli_merge)
+
+
+def _cli(args) -> int:
+    try:
+        names = parse_names(args.controllers)
+    except ValueError as exc:
+        raise BenchError(str(exc)) from None
+    if args.workers < 1:
+        raise BenchError("--workers must be >= 1")
+    if args.scenarios:
+        scen, source = file_suite(args.scenarios)
+    else:
+        scen, source = evaluation_suite(args.episodes, args.seed)
+    kwargs = lat.parse_checkpoints(args.checkpoint, names)
+    doc = run(names, scen, source, workers=args.workers, latency_queries=args.latency_queries,
+              controller_kwargs=kwargs, batch_size=args.batch_size, progress=not args.no_progress)
+    write_outputs(check_results(doc), args.out, args.md, args.figure)
+    return 0
+
+
+def _cli_merge(args) -> int:
+    doc = merge([load_results(p) for p in args.results])
+    write_outputs(doc, args.out, args.md, args.figure)
+    return 0
