@@ -17,7 +17,7 @@ $(STAMP): environment.txt pyproject.toml
 
 # quick mode shrinks every long loop; results are still real runs of the same code
 test: $(STAMP)
-	PIERFLOW_QUICK=1 MPLBACKEND=Agg $(PY) -m pytest -q tests \
+	PIERFLOW_QUICK=1 MPLBACKEND=Agg $(PY) -m pytest -q -n 2 --dist loadfile tests \
 	  --nbmake notebooks --nbmake-timeout=900
 
 test-package: $(STAMP)

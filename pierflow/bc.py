@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .config import DATA_DIR, E, GAMMA_SCALE, H, V_MAX, W_MAX
+from .config import DATA_DIR, GAMMA_SCALE, V_MAX, W_MAX, E, H
 from .controller import Controller, Plan, View
 from .networks import ConditionalMLP, PolicyModel, load_checkpoint
 

@@ -23,15 +23,17 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import importlib.util
 import json
 import multiprocessing as mp
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 from . import latency as lat
-from .config import quick_or
+from .config import DATA_DIR, quick_or
 from .controller import parse_names
 from .errors import PierflowError
 from .io import atomic_write_json, atomic_write_text
@@ -41,6 +43,7 @@ from .sim import OUTCOMES, run_batch, run_episode
 from .stats import machine_info, summarize_ms, wilson
 
 RESULTS_VERSION = 1
+SHIPPED = DATA_DIR / "results" / "benchmark.json"        # the reference Table II run
 NON_LEARNED_MODE = "parallel"
 LEARNED_MODE = "lockstep"
 
@@ -77,6 +80,49 @@ def file_suite(path):
     return scen, {"source": str(path), "count": len(scen), "digest": ids_digest(scen)}
 
 
+def scenario_from_id(sid: str):
+    """Rebuild an evaluation-family scenario from its id (``"eval-0000123"``)."""
+    from .scenarios import FAMILIES, sample
+    family, _, index = sid.rpartition("-")
+    if family not in FAMILIES or not index.isdigit():
+        raise BenchError(f"scenario id {sid!r} is not a member of a scenario family")
+    return sample(int(index), family)
+
+
+def code_digest(name: str) -> str | None:
+    """SHA-256 (12 hex) of the module implementing controller ``name``: which code made a result."""
+    from .controller import REGISTRY
+    module = REGISTRY.get(name, "").split(":")[0]
+    try:
+        spec = importlib.util.find_spec(module)
+        return hashlib.sha256(Path(spec.origin).read_bytes()).hexdigest()[:12]
+    except (ImportError, AttributeError, OSError, ValueError):
+        return None
+
+
+def available(names, **kwargs) -> list[str]:
+    """The controllers of ``names`` that load here (their module and weights exist)."""
+    ok = []
+    for name in names:
+        try:
+            lat.load(name, **kwargs.get(name, {}))
+            ok.append(name)
+        except PierflowError as exc:
+            print(f"{name}: not available ({exc})")
+    return ok
+
+
+def rerun(rows, name: str, controller_kwargs: dict | None = None):
+    """Replay episodes (rows of a results file) one by one, keeping trajectories and plans.
+
+    Returns ``(scenarios, results)``; for a deterministic controller the outcome is the one
+    recorded (the rows come from a lockstep or an episode-wise run: same arithmetic).
+    """
+    ctrl = lat.load(name, **(controller_kwargs or {}))
+    scen = [scenario_from_id(r["scenario"]) for r in rows]
+    return scen, [run_episode(s, ctrl, keep_plans=True) for s in scen]
+
+
 # ----------------------------------------------------------------------------------------
 # running episodes
 # ----------------------------------------------------------------------------------------
@@ -84,7 +130,8 @@ _WORKER = {}
 
 
 def _worker_init(name, kwargs, threads):
-    lat.set_threads(threads)
+    if "torch" in sys.modules:      # forked from a parent that uses torch: one thread each
+        lat.set_threads(threads)
     _WORKER["controller"] = lat.load(name, **kwargs)
     _WORKER["name"] = name
 
@@ -103,16 +150,28 @@ def _progress_bar(total, desc, enabled):
 
 
 def evaluate(name: str, scenarios, workers: int = 2, controller_kwargs: dict | None = None,
-             mode: str = "auto", batch_size: int | None = None, progress: bool = True) -> tuple[list, dict]:
+             mode: str = "auto", batch_size: int | None = None, progress: bool = True,
+             threads: int | None = 1) -> tuple[list, dict]:
     """Run controller ``name`` on every scenario; returns ``(rows, info)``.
 
     ``rows`` are the per-episode rows of the results JSON, in scenario order.  ``mode``:
     ``"auto"`` (lockstep for learned controllers, parallel processes for the others),
     ``"lockstep"``, ``"parallel"`` or ``"sequential"`` (one process, ``run_episode``).
     ``info`` says how it ran (mode, workers, wall time, and for episode-wise runs the
-    closed-loop per-plan latency measured inside the run).
+    closed-loop per-plan latency measured inside the run).  ``threads`` fixes the torch
+    thread count for the run (default 1: on a shared machine more threads than free cores
+    slow batched inference down several-fold); ``None`` leaves it.
     """
     kwargs = dict(controller_kwargs or {})
+    before = lat.set_threads(None)
+    lat.set_threads(threads)
+    try:
+        return _evaluate(name, scenarios, workers, kwargs, mode, batch_size, progress, threads)
+    finally:
+        lat.set_threads(before)
+
+
+def _evaluate(name, scenarios, workers, kwargs, mode, batch_size, progress, threads):
     t0 = time.perf_counter()
     if mode == "auto":
         probe = lat.load(name, **kwargs)
@@ -120,7 +179,7 @@ def evaluate(name: str, scenarios, workers: int = 2, controller_kwargs: dict | N
     else:
         probe = None
     bar = _progress_bar(len(scenarios), name, progress)
-    info = {"mode": mode}
+    info = {"mode": mode, "threads": lat.set_threads(None)}
     plan_ms: list = []
     if mode == "lockstep":
         ctrl = probe or lat.load(name, **kwargs)
@@ -143,7 +202,7 @@ def evaluate(name: str, scenarios, workers: int = 2, controller_kwargs: dict | N
         info["workers"] = 1
     elif mode == "parallel":
         del probe
-        ctx = mp.get_context("spawn")
+        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
         rows = []
         with ctx.Pool(workers, initializer=_worker_init, initargs=(name, kwargs, 1)) as pool:
             for row, ms in pool.imap(_worker_episode, scenarios, chunksize=1):
@@ -195,7 +254,7 @@ def summarize(rows) -> dict:
 # ----------------------------------------------------------------------------------------
 def run(names, scenarios, source: dict, workers: int = 2, latency_queries: int | None = None,
         controller_kwargs: dict | None = None, mode: str = "auto", batch_size: int | None = None,
-        latency_threads: int = 1, progress: bool = True, log=print) -> dict:
+        latency_threads: int = 1, threads: int | None = 1, progress: bool = True, log=print) -> dict:
     """Benchmark controllers ``names`` on ``scenarios``; returns the results document (DESIGN.md).
 
     ``latency_queries`` (default 200, 40 in quick mode; 0 skips) single-query decisions per
@@ -212,19 +271,25 @@ def run(names, scenarios, source: dict, workers: int = 2, latency_queries: int |
            "controllers": {}, "episodes": []}
     for name in names:
         kwargs = controller_kwargs.get(name, {})
+        code = code_digest(name)          # before the run: the code that is about to be used
         rows, info = evaluate(name, scenarios, workers=workers, controller_kwargs=kwargs, mode=mode,
-                              batch_size=batch_size, progress=progress)
+                              batch_size=batch_size, progress=progress, threads=threads)
         summary = summarize(rows)
         summary.update(info)
         if latency_queries:
             before = lat.set_threads(None)
-            block = lat.controller_block(lat.load(name, **kwargs), latency_queries, threads=latency_threads)
+            ctrl = lat.load(name, **kwargs)
+            block = lat.controller_block(ctrl, latency_queries, threads=latency_threads)
+            ck = getattr(ctrl, "checkpoint_config", None)
+            if isinstance(ck, dict) and ck.get("sha256"):
+                summary["weights_sha256"] = ck["sha256"][:12]
             lat.set_threads(before)
             summary["latency_ms"] = block["latency_ms"]
             summary["network_ms"] = block["network_ms"]
             summary["latency_threads"] = block["threads"]
         else:
             summary["latency_ms"] = summary["network_ms"] = None
+        summary["code_sha256"] = code
         if kwargs:
             summary["controller_kwargs"] = {k: str(v) for k, v in kwargs.items()}
         doc["controllers"][name] = summary
@@ -323,6 +388,8 @@ def add_cli(sub) -> None:
     p.add_argument("--batch-size", type=int, default=None, help="lockstep batch (default: all episodes)")
     p.add_argument("--latency-queries", type=int, default=None,
                    help="single-query decisions timed per controller (default 200; 0 skips)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads for the batched evaluation (0: torch's default)")
     p.add_argument("--checkpoint", action="append", help="NAME=PATH (repeatable) or PATH for one controller")
     p.add_argument("--out", required=True, help="results JSON")
     p.add_argument("--md", help="also write the markdown table here")
@@ -351,7 +418,8 @@ def _cli(args) -> int:
         scen, source = evaluation_suite(args.episodes, args.seed)
     kwargs = lat.parse_checkpoints(args.checkpoint, names)
     doc = run(names, scen, source, workers=args.workers, latency_queries=args.latency_queries,
-              controller_kwargs=kwargs, batch_size=args.batch_size, progress=not args.no_progress)
+              controller_kwargs=kwargs, batch_size=args.batch_size, threads=args.threads or None,
+              progress=not args.no_progress)
     write_outputs(check_results(doc), args.out, args.md, args.figure)
     return 0
 

@@ -27,10 +27,10 @@ Stages and our choices (the paper gives only the numbers quoted above):
    point within 0.5 m of it; repeat.  Clusters with fewer than ``min_points`` points are
    discarded as clutter.  Two obstacles whose visible surfaces come closer than 0.5 m merge.
 4. ``fit_circle``: a cluster is only the visible arc, so its mean lies in front of the true
-   centre.  We *estimate* centre and radius by a geometric least-squares circle fit
-   (Gauss-Newton) with a weak prior pulling the radius to the nominal 0.25 m (the middle of the
-   scenario family's 0.2-0.3 m), which keeps short arcs well posed; the radius is clipped to
-   ``[0.1, 0.5]`` m.
+   centre.  We *estimate* centre and radius by a geometric circle fit (Gauss-Newton with Huber
+   weights, robust to a few points of a neighbour that NMS put in the same cluster) with a weak
+   prior pulling the radius to the nominal 0.25 m (the middle of the scenario family's
+   0.2-0.3 m), which keeps short arcs well posed; the radius is clipped to ``[0.1, 0.5]`` m.
 5. ``Tracker``: global-nearest-neighbour matching of detections to the tracks' constant-velocity
    predictions inside a 0.5 m gate; a matched track takes the measured position and updates its
    velocity with an exponential moving average ``v <- a v_inst + (1 - a) v`` (``a = 0.3``;
@@ -53,6 +53,7 @@ N_BEAMS = 720           # beams per revolution (0.5 deg)
 RANGE_NOISE = 0.01      # range noise standard deviation [m]
 R_NOMINAL = 0.25        # radius prior of the circle fit [m]
 R_FIT_BOUNDS = (0.1, 0.5)
+HUBER = 0.03            # residual beyond which a point's weight decays (3 sigma of the noise) [m]
 EMA_ALPHA = 0.3         # velocity EMA weight of the newest instantaneous velocity
 GATE = 0.5              # matching gate around a track's predicted position [m]
 MAX_MISSES = 3          # frames a track may coast without a detection
@@ -137,35 +138,43 @@ def nms_clusters(points, threshold: float = NMS_THRESHOLD, min_points: int = 3) 
 
 
 def fit_circle(points, sensor_xy, r_nominal: float = R_NOMINAL, prior: float = 1.0,
-               iters: int = 15, bounds=R_FIT_BOUNDS) -> tuple[np.ndarray, float]:
+               iters: int = 15, bounds=R_FIT_BOUNDS, huber: float = HUBER) -> tuple[np.ndarray, float]:
     """Centre ``(2,)`` and radius of the disk whose visible arc is ``points (m, 2)``.
 
-    Minimises ``sum_i (|p_i - c| - r)^2 + prior (r - r_nominal)^2`` by Gauss-Newton, started
-    from the arc mean pushed away from the sensor by ``r_nominal``.  ``prior`` is the weight of
-    the radius prior relative to one point; the radius is clipped to ``bounds``.
+    Minimises ``sum_i rho_H(|p_i - c| - r) + prior (r - r_nominal)^2`` (``rho_H`` the Huber
+    loss with threshold ``huber``, so a few stray points of a neighbouring object in the cluster
+    cannot drag the circle) by iteratively reweighted Gauss-Newton, started from the arc's
+    median pushed away from the sensor by ``r_nominal``.  ``prior`` weighs the radius prior
+    like one point; the radius is clipped to ``bounds``.  A fit that runs to the upper radius
+    bound or more than 0.5 m from its start falls back to the start (nominal radius).
     """
     pts = np.asarray(points, dtype=float)
     sensor = np.asarray(sensor_xy, dtype=float)
-    mean = pts.mean(axis=0)
-    away = mean - sensor
+    med = np.median(pts, axis=0)
+    away = med - sensor
     away = away / max(np.linalg.norm(away), 1e-9)
-    x = np.r_[mean + r_nominal * away, r_nominal]
+    x0 = np.r_[med + r_nominal * away, r_nominal]
+    x = x0.copy()
     w_p = np.sqrt(prior)
+    J = np.zeros((len(pts) + 1, 3))
+    J[:-1, 2] = -1.0
+    J[-1, 2] = w_p
     for _ in range(iters):
         diff = pts - x[:2]
         rho = np.maximum(np.linalg.norm(diff, axis=1), 1e-9)
         res = np.r_[rho - x[2], w_p * (x[2] - r_nominal)]
-        J = np.zeros((len(pts) + 1, 3))
+        w = np.ones(len(res))
+        w[:-1] = np.minimum(1.0, huber / np.maximum(np.abs(res[:-1]), 1e-12))
         J[:-1, :2] = -diff / rho[:, None]
-        J[:-1, 2] = -1.0
-        J[-1, 2] = w_p
-        step = np.linalg.solve(J.T @ J + 1e-9 * np.eye(3), -(J.T @ res))
+        JW = J.T * w
+        step = np.linalg.solve(JW @ J + 1e-9 * np.eye(3), -(JW @ res))
         x = x + step
         x[2] = float(np.clip(x[2], *bounds))
-        if np.linalg.norm(step) < 1e-7:
+        if np.linalg.norm(step) < 1e-6:
             break
-    if not np.all(np.isfinite(x)) or np.dot(x[:2] - mean, away) < 0.0:   # diverged: fall back
-        x = np.r_[mean + r_nominal * away, r_nominal]
+    if (not np.all(np.isfinite(x)) or np.dot(x[:2] - med, away) < 0.0 or x[2] >= bounds[1] - 1e-9
+            or np.linalg.norm(x[:2] - x0[:2]) > 0.5):          # diverged: fall back to the start
+        x = x0
     return x[:2], float(x[2])
 
 
@@ -273,10 +282,17 @@ class Perception:
 
     def frame(self, t: float, pose, true_obstacles) -> np.ndarray:
         ranges = scan(pose, true_obstacles, self.n_beams, self.noise, self.rng)
-        dets, pts = detect(pose, ranges, self.threshold)
+        pts = to_points(pose, ranges)
+        clusters = nms_clusters(pts, self.threshold)
+        dets = []
+        for members in clusters:
+            c, r = fit_circle(pts[members], np.asarray(pose[:2], float))
+            dets.append([c[0], c[1], r])
+        dets = np.array(dets).reshape(-1, 3)
         est = self.tracker.update(t, dets)
         self.last = {"t": t, "pose": np.asarray(pose[:3], float), "ranges": ranges, "points": pts,
-                     "detections": dets, "estimate": est}
+                     "clusters": clusters, "detections": dets, "estimate": est,
+                     "truth": np.asarray(true_obstacles, float).reshape(-1, 5).copy()}
         return est
 
     def dropped(self, t: float) -> np.ndarray:
@@ -298,11 +314,12 @@ def evaluate_frame(pose, estimate, truth, match_radius: float = 0.5) -> dict:
 
     Each visible true obstacle (``visible``: hit by >= 3 beams, occlusion included) is matched to the nearest estimate within
     ``match_radius``; returns lists of position / velocity / radius errors of the matches, the
-    count of missed visible obstacles and of false (unmatched) estimates.
+    count of missed visible obstacles and of false estimates (near no obstacle at all; a track
+    coasting on a hidden obstacle is not false).
     """
     est = np.asarray(estimate, dtype=float).reshape(-1, 5)
-    tru = np.asarray(truth, dtype=float).reshape(-1, 5)
-    tru = tru[visible(pose, tru)] if len(tru) else tru
+    everything = np.asarray(truth, dtype=float).reshape(-1, 5)
+    tru = everything[visible(pose, everything)] if len(everything) else everything
     pos, vel, rad = [], [], []
     used = np.zeros(len(est), bool)
     missed = 0
@@ -320,5 +337,10 @@ def evaluate_frame(pose, estimate, truth, match_radius: float = 0.5) -> dict:
         pos.append(float(d[j]))
         vel.append(float(np.linalg.norm(est[j, 2:4] - o[2:4])))
         rad.append(float(est[j, 4] - o[4]))
+    # an unmatched estimate near a hidden obstacle is a coasting track, not a false one
+    false = 0
+    for j in np.flatnonzero(~used):
+        near = np.linalg.norm(everything[:, :2] - est[j, :2], axis=1) if len(everything) else np.zeros(0)
+        false += int(not (near <= match_radius).any())
     return {"pos_err": pos, "vel_err": vel, "radius_err": rad, "missed": missed,
-            "false": int((~used).sum()), "visible": int(len(tru))}
+            "false": false, "visible": int(len(tru))}

@@ -28,9 +28,23 @@ constraints are ordered the same way: [initial condition], stage-k collision row
 ``z_{k+1} - F(z_k, u_k) = 0``.
 
 Warm start: the previous primal and dual solution shifted by one stage (the last stage
-repeated); cold start: a straight, saturated go-to-goal guess.  The solver's own success flag
-is checked on every solve; on failure the controller falls back to the shifted previous
-plan, then to braking, and says so in ``Plan.info["fallback"]``.
+repeated), solved by ``fatrop`` with a small initial barrier (``mu_init`` 1e-4).  Cold start
+(first step of an episode): a saturated drive at the goal whose points are pushed radially
+out of the inflated obstacle discs, so that the solver starts near-feasible.
+
+Failures: the solver's own success flag is checked on every solve.  A failed solve is retried
+once, cold, by the rescue solver (IPOPT, more robust from a poor guess); if that fails too,
+the controller executes the previous plan shifted by the steps since it was computed (at
+most ``max_shift`` steps), then brakes; ``Plan.info["fallback"]`` says which.
+
+Escaping poor local optima (our addition): when the solution predicts little progress to
+the goal (less than EXPLORE_PROGRESS over the horizon, while farther than EXPLORE_MIN_DIST),
+at most every EXPLORE_EVERY steps, three more cold solves start from guesses turned
+0 and +-1.2 rad off the goal direction, and the cheapest solution is kept.  Without it the
+warm start can keep the robot "escorted" in front of an obstacle that moves its way.
+
+Tolerance: ``tol`` = 1e-4 (the large slack weights make 1e-6 hard to reach within the
+iteration limit, and the commands agree with IPOPT to about 1e-3 m/s).
 """
 from __future__ import annotations
 
@@ -39,11 +53,16 @@ import time
 import casadi as ca
 import numpy as np
 
-from .config import D_SAFE, DT, H, K, R_ROB, V_MAX
+from .config import D_SAFE, DT, R_ROB, V_MAX, H, K
 from .controller import Controller, Plan, View
 
 # our weights (the paper gives none); chosen by the closed-loop runs reported in data/README.md
-WEIGHTS = {"w_goal": 1.0, "w_term": 10.0, "w_u": 0.01, "w_du": 0.2, "W_col": 1e4, "W_lin": 10.0}
+WEIGHTS = {"w_goal": 1.0, "w_term": 10.0, "w_u": 0.01, "w_du": 0.2, "W_col": 1e4, "W_lin": 1e3}
+EXPLORE_TURNS = (0.0, 1.2, -1.2)   # extra cold guesses when stuck [rad off the goal direction]
+EXPLORE_PROGRESS = 0.15           # "stuck": predicted approach to the goal over the horizon < this [m]
+EXPLORE_MIN_DIST = 0.5            # ... while farther than this from the goal [m]
+EXPLORE_EVERY = 10                # at most one exploration per this many solves
+BATCH_MATCH_M = 0.15              # plan_batch: a memory belongs to the robot within this [m]
 DUMMY_FAR = 100.0     # padded (absent) obstacles sit this far behind the robot, radius 0
 
 
@@ -58,12 +77,16 @@ class MPCSolver:
 
     def __init__(self, N: int = H, dt: float = DT, K_obs: int = K, solver: str = "fatrop",
                  warm_start: bool = True, weights: dict | None = None, max_iter: int = 100,
-                 tol: float = 1e-6):
+                 tol: float = 1e-4, plugin_opts: dict | None = None, nlpsol_opts: dict | None = None,
+                 explore: bool = True, rescue: str | None = "ipopt"):
         if solver not in ("fatrop", "ipopt"):
             raise ValueError(f"solver must be 'fatrop' or 'ipopt', got {solver!r}")
         self.N, self.dt, self.K, self.solver_name = N, dt, K_obs, solver
         self.warm_start = warm_start
+        self.explore = explore
+        self.rescue = rescue if rescue != solver else None
         self.w = dict(WEIGHTS, **(weights or {}))
+        self._plugin_opts, self._nlpsol_opts = dict(plugin_opts or {}), dict(nlpsol_opts or {})
         self._build(max_iter, tol)
         self.reset()
 
@@ -132,19 +155,13 @@ class MPCSolver:
         self._lbx, self._ubx = np.array(lbx), np.array(ubx)
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
         nlp = {"x": ca.vertcat(*w_parts), "p": p, "f": J, "g": ca.vertcat(*g_parts)}
-        if self.solver_name == "fatrop":
-            opts = {"expand": True, "structure_detection": "auto", "equality": eq,
-                    "print_time": False, "debug": False,
-                    "fatrop": {"print_level": 0, "max_iter": max_iter, "tol": tol}}
-            if self.warm_start:
-                opts["fatrop"].update({"mu_init": 1e-3, "bound_push": 1e-6})
-        else:
-            opts = {"expand": True, "print_time": False,
-                    "ipopt": {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": tol}}
-            if self.warm_start:
-                opts["ipopt"].update({"warm_start_init_point": "yes", "mu_init": 1e-3,
-                                      "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6})
-        self._solver = ca.nlpsol("mpc", self.solver_name, nlp, opts)
+        self._nlp, self._eq, self._max_iter, self._tol = nlp, eq, max_iter, tol
+        # one solver instance per (plugin, warm?) pair: the barrier settings differ
+        self._fn = {("cold", self.solver_name): self._make(self.solver_name, False)}
+        if self.warm_start:
+            self._fn[("warm", self.solver_name)] = self._make(self.solver_name, True)
+        if self.rescue and self.rescue != self.solver_name:
+            self._fn[("cold", self.rescue)] = self._make(self.rescue, False)
         # index maps for the one-stage shift of the warm start (the last stage repeated)
         self._shift_x = np.arange(self.nx)
         for k in range(N):
@@ -156,10 +173,34 @@ class MPCSolver:
         for k in range(N - 1):
             self._shift_g[self._gdyn[k]] = self._gdyn[k + 1]
             self._shift_g[self._gcol[k]] = self._gcol[k + 1]
+        # index matrices for reading a solution: commands (N, 2), positions (N+1, 2), slacks (N, K)
+        self._U = np.stack(self._uidx)
+        self._P = np.stack([z[:2] for z in self._zidx])
+        self._E = np.stack(self._eidx)
+
+    def _make(self, plugin: str, warm: bool):
+        """The nlpsol of this NLP for ``plugin`` (``fatrop``/``ipopt``), tuned for warm or cold starts."""
+        if plugin == "fatrop":
+            opts = {"expand": True, "structure_detection": "auto", "equality": self._eq,
+                    "print_time": False, "debug": False,
+                    "fatrop": {"print_level": 0, "max_iter": self._max_iter, "tol": self._tol}}
+            if warm:   # start close to the central path of the shifted solution
+                opts["fatrop"].update({"mu_init": 1e-4, "bound_push": 1e-8})
+        else:
+            opts = {"expand": True, "print_time": False,
+                    "ipopt": {"print_level": 0, "sb": "yes", "max_iter": self._max_iter, "tol": self._tol}}
+            if warm:
+                opts["ipopt"].update({"warm_start_init_point": "yes", "mu_init": 1e-3,
+                                      "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6})
+        if plugin == self.solver_name:
+            opts[plugin].update(self._plugin_opts)
+            opts.update(self._nlpsol_opts)
+        return ca.nlpsol(f"mpc_{plugin}_{'warm' if warm else 'cold'}", plugin, self._nlp, opts)
 
     def reset(self) -> None:
         """Forget the previous solution (the next solve is cold-started)."""
         self._prev = None
+        self._since_explore = EXPLORE_EVERY
 
     # --------------------------------------------------------------------------------------
     def params(self, state, goal, obstacles, u_prev) -> np.ndarray:
@@ -169,53 +210,113 @@ class MPCSolver:
         return np.concatenate([np.asarray(state, float)[:3], np.asarray(u_prev, float)[:2],
                                np.asarray(goal, float)[:2], obstacles.ravel()])
 
-    def cold_guess(self, p: np.ndarray) -> np.ndarray:
-        """A straight, saturated drive at the goal, rolled out with Eq. (2); slacks that fit."""
+    def cold_guess(self, p: np.ndarray, turn: float = 0.0) -> np.ndarray:
+        """The initial guess of a cold start: drive at the goal (direction turned by ``turn`` rad),
+        each predicted point pushed radially out of any inflated obstacle disc, the commands
+        saturated and rolled out with Eq. (2); slacks that fit.  Starting near-feasible keeps
+        the interior-point iterations few."""
         x = np.zeros(self.nx)
         pos, th, up, g = p[0:2].copy(), p[2], p[3:5], p[5:7]
         c, s = np.cos(th), np.sin(th)
         obs = p[7:].reshape(self.K, 5)
+        need = R_ROB + obs[:, 4] + D_SAFE
+        dw = g - pos
+        dist = float(np.linalg.norm(dw))
+        ang = np.arctan2(dw[1], dw[0]) + turn
+        speed = min(V_MAX, 2.0 * dist / (self.dt * self.N))
+        v_des = speed * np.array([np.cos(ang), np.sin(ang)])
         prev = up.copy()
         for k in range(self.N + 1):
             x[self._zidx[k]] = [pos[0], pos[1], prev[0], prev[1]]
             if k == self.N:
                 break
-            dw = g - pos
-            db = np.array([c * dw[0] + s * dw[1], -s * dw[0] + c * dw[1]])
-            u = np.clip(db / max(self.dt * self.N, 1e-9) * 2.0, -V_MAX, V_MAX)
-            pos = pos + self.dt * np.array([c * u[0] - s * u[1], s * u[0] + c * u[1]])
             t = (k + 1) * self.dt
-            d2 = np.sum((pos - (obs[:, :2] + t * obs[:, 2:4])) ** 2, axis=1)
+            o = obs[:, :2] + t * obs[:, 2:4]
+            target = pos + v_des * self.dt
+            for j in range(self.K):
+                r = target - o[j]
+                d = float(np.linalg.norm(r))
+                if d < need[j] * 1.05:
+                    r = r / d if d > 1e-6 else np.array([-v_des[1], v_des[0]]) / max(speed, 1e-6)
+                    target = o[j] + r * need[j] * 1.05
+            step = (target - pos) / self.dt
+            u = np.clip([c * step[0] + s * step[1], -s * step[0] + c * step[1]], -V_MAX, V_MAX)
+            pos = pos + self.dt * np.array([c * u[0] - s * u[1], s * u[0] + c * u[1]])
+            d2 = np.sum((pos - o) ** 2, axis=1)
             x[self._uidx[k]] = u
-            x[self._eidx[k]] = np.maximum(0.0, (R_ROB + obs[:, 4] + D_SAFE) ** 2 - d2)
+            x[self._eidx[k]] = np.maximum(0.0, need ** 2 - d2)
             prev = u
         return x
 
     def solve(self, state, goal, obstacles, u_prev) -> dict:
+        """Solve Eq. (1) for the current measurement; warm-started when a previous solution exists.
+
+        A failed solve is retried once from the cold guess by the rescue solver (IPOPT by
+        default; ``retried`` names it).  When the solution makes little progress to the goal
+        (``_stuck``), at most every EXPLORE_EVERY solves, cold solves from guesses turned to both
+        sides are tried and the cheapest kept (``explored``).  ``solve_ms`` counts all calls.
+        """
         p = self.params(state, goal, obstacles, u_prev)
+        warm = self.warm_start and self._prev is not None
+        sol, st, ms = self._call(p, "warm" if warm else "cold", self.solver_name)
+        retried = None
+        if not st["ok"] and (warm or self.rescue):
+            # rescue: a cold start, by the rescue solver when there is one (IPOPT is the more
+            # robust of the two from a poor guess), else by the same solver
+            retried = self.rescue or self.solver_name
+            sol, st, ms2 = self._call(p, "cold", retried)
+            ms += ms2
+        explored = 0
+        self._since_explore += 1
+        if (self.explore and st["ok"] and self._since_explore >= EXPLORE_EVERY
+                and self._stuck(p, st["x"])):
+            self._since_explore = 0
+            # little predicted progress: maybe a poor local optimum (e.g. fleeing in front of an
+            # obstacle).  Try fresh guesses to both sides and keep the cheapest solution.
+            best = (float(sol["f"]), sol, st)
+            for turn in EXPLORE_TURNS:
+                s2, st2, ms2 = self._call(p, "cold", self.solver_name, turn)
+                ms += ms2
+                explored += 1
+                if st2["ok"] and float(s2["f"]) < best[0] - 1e-6:
+                    best = (float(s2["f"]), s2, st2)
+            _, sol, st = best
+        x = st["x"]
+        if st["ok"] and self.warm_start:
+            self._prev = (x, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
+        elif not st["ok"]:
+            self._prev = None
+        return {"u": x[self._U], "pred": x[self._P], "eps": x[self._E], "success": st["ok"], "status": st["status"],
+                "solve_ms": ms, "iters": st["iters"], "cost": float(sol["f"]), "warm": warm,
+                "retried": retried, "explored": explored}
+
+    def _stuck(self, p, x) -> bool:
+        g = p[5:7]
+        d0 = float(np.linalg.norm(p[0:2] - g))
+        dN = float(np.linalg.norm(x[self._zidx[-1][:2]] - g))
+        return d0 > EXPLORE_MIN_DIST and d0 - dN < EXPLORE_PROGRESS
+
+    def _call(self, p, mode: str, plugin: str, turn: float = 0.0):
+        warm = mode == "warm"
         args = {"p": p, "lbx": self._lbx, "ubx": self._ubx, "lbg": self._lbg, "ubg": self._ubg}
-        if self.warm_start and self._prev is not None:
+        if warm:
             xw, lam_x, lam_g = self._prev
-            args["x0"] = xw[self._shift_x]
+            x0 = xw[self._shift_x]
+            x0[self._zidx[0]] = [p[0], p[1], p[3], p[4]]     # the measured initial stage
+            args["x0"] = x0
             args["lam_x0"] = lam_x[self._shift_x]
             args["lam_g0"] = lam_g[self._shift_g]
         else:
-            args["x0"] = self.cold_guess(p)
+            args["x0"] = self.cold_guess(p, turn)
         t0 = time.perf_counter()
-        sol = self._solver(**args)
-        solve_ms = (time.perf_counter() - t0) * 1e3
-        st = self._solver.stats()
+        fn = self._fn[(mode, plugin)]
+        sol = fn(**args)
+        ms = (time.perf_counter() - t0) * 1e3
+        stats = fn.stats()
         x = np.asarray(sol["x"]).ravel()
-        ok = bool(st.get("success", False)) and np.all(np.isfinite(x))
-        if ok and self.warm_start:
-            self._prev = (x, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
-        elif not ok:
-            self._prev = None
-        u = np.stack([x[i] for i in self._uidx])
-        return {"u": u, "pred": np.stack([x[i[:2]] for i in self._zidx]),
-                "eps": np.stack([x[i] for i in self._eidx]), "success": ok,
-                "status": str(st.get("return_status", "")), "solve_ms": solve_ms,
-                "iters": int(st.get("iter_count", -1)), "cost": float(sol["f"])}
+        ok = bool(stats.get("success", False)) and bool(np.all(np.isfinite(x)))
+        return sol, {"ok": ok, "x": x, "status": str(stats.get("return_status", "")),
+                     "iters": int(stats.get("iter_count", -1))}, ms
 
 
 def select_world_obstacles(view: View, K_obs: int = K) -> np.ndarray:
@@ -263,6 +364,7 @@ class MPCController(Controller):
     def reset(self, scenario=None) -> None:
         self.nlp.reset()
         self._last_chunk, self._age = None, 0
+        self._batch_mem = []
 
     def plan(self, view: View) -> Plan:
         obstacles = select_world_obstacles(view, self.nlp.K)
@@ -286,11 +388,89 @@ class MPCController(Controller):
         pred = np.column_stack([res["pred"], np.full(self.N + 1, th)])
         info = {"status": res["status"], "solve_ms": res["solve_ms"], "fallback": fallback,
                 "slack_max": float(np.max(res["eps"])) if res["success"] else float("nan"),
-                "pred": pred, "iters": res["iters"], "obstacles": obstacles, "cost": res["cost"]}
+                "pred": pred, "iters": res["iters"], "obstacles": obstacles, "cost": res["cost"],
+                "warm": res["warm"], "retried": res["retried"], "explored": res["explored"]}
         return Plan(chunk=chunk, t=float(view.t), dt=self.dt, info=info)
+
+    # -- batches: one warm-start memory per episode ------------------------------------------
+    def _memory(self):
+        return (self.nlp._prev, self.nlp._since_explore, self._last_chunk, self._age)
+
+    def _restore(self, mem) -> None:
+        self.nlp._prev, self.nlp._since_explore, self._last_chunk, self._age = mem
+
+    def plan_batch(self, view: View) -> np.ndarray:
+        """One plan per episode of a batched view, each warm-started from *its own* previous
+        solution.  Rows are matched to the memories of the previous call by position (the
+        previous plan's predicted p_1 lies within BATCH_MATCH_M of the robot); unmatched rows
+        start cold."""
+        mems = getattr(self, "_batch_mem", [])
+        fresh = (None, EXPLORE_EVERY, None, 0)
+        chunks, new_mems = [], []
+        for i in range(len(view)):
+            v = view.item(i)
+            pos = np.asarray(v.state[:2], float)
+            best, best_d = None, BATCH_MATCH_M
+            for j, (p1, mem) in enumerate(mems):
+                d = float(np.linalg.norm(p1 - pos))
+                if d < best_d:
+                    best, best_d = j, d
+            self._restore(mems.pop(best)[1] if best is not None else fresh)
+            plan = self.plan(v)
+            chunks.append(plan.chunk)
+            new_mems.append((plan.info["pred"][1, :2].copy(), self._memory()))
+        self._batch_mem = new_mems
+        self._restore(fresh)
+        return np.stack(chunks)
 
 
 def make_controller(**kwargs) -> MPCController:
     """Registry factory (``load_controller("mpc", solver="ipopt", warm_start=False)``)."""
     kwargs.pop("checkpoint", None)   # the MPC has no weights
     return MPCController(**kwargs)
+
+
+# ----------------------------------------------------------------------------------------
+# helpers for the book and the tests
+# ----------------------------------------------------------------------------------------
+def run_recorded(scenario, controller: MPCController | None = None, max_steps: int | None = None):
+    """Closed loop with the expert (one command per plan), keeping every ``(view, plan)`` pair.
+
+    Returns ``(pairs, result)``; ``result`` is the episode's ``pierflow.sim.EpisodeResult`` with
+    its trajectory and commands.
+    """
+    from .sim import BatchSim
+    controller = controller or make_controller()
+    sim = BatchSim([scenario])
+    controller.reset(scenario)
+    pairs, traj, cmds = [], [np.r_[0.0, sim.state[0]]], []
+    while not sim.done[0] and (max_steps is None or len(pairs) < max_steps):
+        view = sim.view([0]).item(0)
+        plan = controller.plan(view)
+        pairs.append((view, plan))
+        sim.step(plan.chunk[:1])
+        traj.append(np.r_[sim.t[0], sim.state[0]])
+        cmds.append(sim.u_prev[0].copy())
+    result = sim.result(0, latency_ms=[p.info["solve_ms"] for _, p in pairs], trajectory=np.array(traj),
+                        commands=np.array(cmds))
+    return pairs, result
+
+
+def replay(episodes, **kwargs) -> dict:
+    """Re-solve recorded views with a fresh controller built from ``kwargs``.
+
+    ``episodes`` is a list of view lists (one per episode, in time order, so warm starts see
+    the same sequence as in closed loop).  Returns ``{"solve_ms", "iters", "u0", "fallback"}``
+    arrays over all views.
+    """
+    ctl = make_controller(**kwargs)
+    out = {"solve_ms": [], "iters": [], "u0": [], "fallback": []}
+    for views in episodes:
+        ctl.reset()
+        for v in views:
+            p = ctl.plan(v)
+            out["solve_ms"].append(p.info["solve_ms"])
+            out["iters"].append(p.info["iters"])
+            out["u0"].append(p.chunk[0])
+            out["fallback"].append(p.info["fallback"])
+    return {k: np.asarray(v) for k, v in out.items()}

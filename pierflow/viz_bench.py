@@ -99,6 +99,10 @@ def plot_success_vs_latency(doc, ax=None, paper: bool = True):
             ps, *_, pl, _ = PAPER_TABLE2[name]
             ax.plot([pl], [ps], marker="x", color=col, ms=7, alpha=0.6)
     ax.set_xscale("log")
+    if paper:
+        from matplotlib.lines import Line2D
+        ax.legend([Line2D([], [], marker="o", ls="", color="k"), Line2D([], [], marker="x", ls="", color="k")],
+                  ["ours (this machine)", "paper (RTX 3090)"], fontsize=8, loc="lower right")
     ax.set_xlabel("mean decision latency [ms] (log scale; bars p50-p95)")
     ax.set_ylabel("success rate [%] (95 % Wilson interval)")
     ax.set_title("Success versus latency" + (" (x: the paper's numbers)" if paper else ""))
@@ -146,6 +150,7 @@ def figure_benchmark(doc):
 def save_figure(fig, path) -> None:
     """Save a figure atomically (PNG)."""
     import matplotlib.pyplot as plt
+
     from .io import atomic_path
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=120)
@@ -160,6 +165,7 @@ def failed_episodes(doc, controller: str) -> list[dict]:
 def draw_failures(scenarios, controller, results, cols: int = 3, size: float = 3.6):
     """Draw failed episodes: scenario, obstacle tracks and the robot's trajectory."""
     import matplotlib.pyplot as plt
+
     from .viz import draw_episode
     n = max(1, len(results))
     rows = (n + cols - 1) // cols
@@ -267,3 +273,15 @@ def ablation_markdown(abl) -> str:
                        f"{_ms(r.get('latency_ms'), 'mean')} | {_ms(r.get('latency_ms'), 'p95')} |")
         out.append("")
     return "\n".join(out)
+
+
+def cross_outcomes(doc, a: str, b: str) -> dict:
+    """``{(outcome of a, outcome of b): count}`` over the scenarios both ran: is a failure of
+    ``a`` a hard case (``b`` fails too) or a gap in what ``a`` learned (``b`` succeeds)?"""
+    out_b = {r["scenario"]: r["outcome"] for r in doc["episodes"] if r["controller"] == b}
+    table: dict = {}
+    for r in doc["episodes"]:
+        if r["controller"] == a and r["scenario"] in out_b:
+            key = (r["outcome"], out_b[r["scenario"]])
+            table[key] = table.get(key, 0) + 1
+    return dict(sorted(table.items()))

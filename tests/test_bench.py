@@ -1,0 +1,215 @@
+"""The benchmark: outcome accounting, metrics, batched == sequential, results schema, bad files."""
+import json
+
+import numpy as np
+import pytest
+
+from pierflow import bench, cli, controller
+from pierflow.config import DT, R_ROB, V_MAX, H
+from pierflow.controller import Controller, Plan
+from pierflow.scenarios import Scenario
+from pierflow.sim import OUTCOMES, run_episode
+
+
+class Repulsive(Controller):
+    """A deterministic, vectorised potential-field controller: attracted by the goal, pushed by
+    the K threats S_t encodes.  Elementwise numpy only, so one episode and a batch of them do
+    the same arithmetic.  It collides, succeeds and times out on the evaluation family."""
+
+    name = "repulsive"
+    learned = True
+    execute_steps = 2
+
+    def __init__(self, push: float = 0.6):
+        self.push = push
+        self.network = None
+
+    def _chunk(self, obs, threats):
+        obs = np.atleast_2d(obs)
+        threats = threats.reshape(len(obs), -1, 5)
+        d, c, s = obs[:, 0], obs[:, 1], obs[:, 2]
+        speed = np.minimum(V_MAX, 1.5 * d)
+        u = np.stack([speed * c, speed * s, np.zeros_like(d)], axis=1)
+        for j in range(threats.shape[1]):
+            p = threats[:, j, :2]
+            dist = np.sqrt(p[:, 0] ** 2 + p[:, 1] ** 2)
+            gap = np.maximum(dist - R_ROB - threats[:, j, 4], 0.05)
+            w = self.push / (gap * gap) * (gap < 0.6)
+            u[:, 0] -= w * p[:, 0] / np.maximum(dist, 1e-6)
+            u[:, 1] -= w * p[:, 1] / np.maximum(dist, 1e-6)
+        u[:, :2] = np.clip(u[:, :2], -V_MAX, V_MAX)
+        return np.repeat(u[:, None, :], H, axis=1)
+
+    def plan(self, view):
+        return Plan(chunk=self._chunk(view.obs, view.threats)[0], t=float(view.t))
+
+    def plan_batch(self, view):
+        return self._chunk(view.obs, view.threats)
+
+    def network_forward(self, view):
+        return self._chunk(view.obs, view.threats)
+
+
+class Constant(Controller):
+    """Drive at a fixed body-frame command."""
+
+    name = "constant"
+
+    def __init__(self, u=(1.0, 0.0, 0.0)):
+        self.u = np.asarray(u, float)
+
+    def plan(self, view):
+        return Plan(chunk=np.tile(self.u, (H, 1)), t=float(view.t))
+
+
+@pytest.fixture
+def registered(monkeypatch):
+    monkeypatch.setitem(controller.REGISTRY, "repulsive", f"{__name__}:Repulsive")
+    monkeypatch.setitem(controller.REGISTRY, "constant", f"{__name__}:Constant")
+
+
+def test_summary_counts_rates_and_intervals():
+    rows = [{"outcome": o, "min_clearance_m": c, "time_s": t, "path_m": p, "frozen": f}
+            for o, c, t, p, f in [("success", 0.3, 5.0, 4.0, False), ("success", 0.1, 7.0, 5.0, False),
+                                  ("collision", -0.02, 2.0, 1.5, False), ("timeout", 0.5, 15.0, 0.2, True)]]
+    s = bench.summarize(rows)
+    assert (s["episodes"], s["success"], s["collision"], s["timeout"], s["frozen"]) == (4, 2, 1, 1, 1)
+    assert s["success_rate"] == 0.5 and s["collision_rate"] == 0.25 and s["frozen_rate"] == 0.25
+    lo, hi = s["success_ci95"]
+    assert 0.14 < lo < 0.16 and 0.84 < hi < 0.86   # Wilson 95 % for 2 / 4
+    assert s["min_clearance_m"] == pytest.approx((0.3 + 0.1 - 0.02 + 0.5) / 4, abs=1e-4)
+    assert s["min_clearance_worst_m"] == -0.02
+    assert s["success_time_s"] == 6.0 and s["success_path_m"] == 4.5
+    with pytest.raises(bench.BenchError):
+        bench.summarize(rows + [{"outcome": "crash", "min_clearance_m": 0.0, "time_s": 0, "path_m": 0}])
+
+
+def test_metrics_on_a_hand_made_trajectory():
+    # start already moving at 1 m/s along x (no lag transient), goal 1 m ahead, a static
+    # obstacle of radius 0.3 at (0.5, 1.0): the robot passes under it at 1 - 0.2 - 0.3 = 0.5 m.
+    scen = Scenario(id="hand", start=np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0]), goal=np.array([1.0, 0.0, 0.0]),
+                    obstacles=np.array([[0.5, 1.0, 0.0, 0.0, 0.3]]), max_time_s=5.0)
+    res = run_episode(scen, Constant())
+    row = res.row("constant")
+    assert row["outcome"] == "success"
+    steps = round(row["time_s"] / DT)
+    assert steps == 18                       # 0.9 m at 1 m/s: within 0.1 m of the goal
+    assert row["path_m"] == pytest.approx(0.9, abs=1e-6)
+    assert row["min_clearance_m"] == pytest.approx(0.5, abs=1e-6)
+    s = bench.summarize([row])
+    assert s["success_rate"] == 1.0 and s["success_time_s"] == pytest.approx(0.9)
+
+
+def test_exactly_one_outcome_per_episode(registered):
+    scen, source = bench.evaluation_suite(24, seed=3)
+    doc = bench.run(["repulsive", "goal"], scen, source, latency_queries=0, progress=False, log=None)
+    bench.check_results(doc)
+    for name in ("repulsive", "goal"):
+        rows = [r for r in doc["episodes"] if r["controller"] == name]
+        assert sorted(r["scenario"] for r in rows) == sorted(s.id for s in scen)
+        assert all(r["outcome"] in OUTCOMES for r in rows)
+        c = doc["controllers"][name]
+        assert c["success"] + c["collision"] + c["timeout"] == 24
+    # the toy controller meets more than one outcome: the accounting is exercised
+    assert len({r["outcome"] for r in doc["episodes"]}) >= 2
+
+
+def test_batched_and_sequential_evaluation_agree(registered):
+    scen, _ = bench.evaluation_suite(16, seed=40)
+    lock, info = bench.evaluate("repulsive", scen, mode="lockstep", progress=False)
+    assert info["mode"] == "lockstep"
+    seq, _ = bench.evaluate("repulsive", scen, mode="sequential", progress=False)
+    par, pinfo = bench.evaluate("repulsive", scen, mode="parallel", workers=2, progress=False)
+    assert pinfo["workers"] == 2 and "closed_loop_latency_ms" in pinfo
+    assert lock == seq == par
+    # and in smaller lockstep batches
+    small, _ = bench.evaluate("repulsive", scen, mode="lockstep", batch_size=5, progress=False)
+    assert small == lock
+
+
+def test_results_json_schema_through_the_cli(registered, tmp_path):
+    out, md, fig = tmp_path / "r.json", tmp_path / "r.md", tmp_path / "r.png"
+    rc = cli.main(["bench", "--controllers", "repulsive,goal", "--episodes", "6", "--seed", "7",
+                   "--latency-queries", "25", "--no-progress", "--out", str(out), "--md", str(md),
+                   "--figure", str(fig)])
+    assert rc == 0
+    doc = json.loads(out.read_text())
+    assert doc["version"] == 1 and doc["scenarios"]["count"] == 6 and "cpu" in doc["machine"]
+    assert len(doc["episodes"]) == 12
+    for name, c in doc["controllers"].items():
+        for key in ("episodes", "success_rate", "collision_rate", "timeout_rate", "min_clearance_m",
+                    "success_ci95", "frozen_rate", "wall_s"):
+            assert key in c, key
+        assert set(c["latency_ms"]) >= {"mean", "p50", "p95", "max"} and c["latency_ms"]["n"] == 25
+        assert c["success_rate"] + c["collision_rate"] + c["timeout_rate"] == pytest.approx(1.0)
+    assert doc["controllers"]["repulsive"]["network_ms"]["n"] == 25     # learned: network timed too
+    assert doc["controllers"]["goal"]["network_ms"] is None
+    assert set(doc["episodes"][0]) >= {"controller", "scenario", "outcome", "time_s", "path_m", "min_clearance_m"}
+    assert "| Go-to-goal |" in md.read_text()
+    assert fig.stat().st_size > 10_000
+
+
+def test_bad_scenario_files_are_refused_and_nothing_is_written(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    bad = tmp_path / "bad.json"
+    doc = {"version": 1, "scenarios": [{"id": "c1", "start": {"x": 0, "y": 0, "theta": 0, "vx": 0, "vy": 0, "omega": 0},
+                                        "goal": {"x": 3, "y": 3, "theta": 0},
+                                        "obstacles": [{"x": 1, "y": 1, "vx": 0, "vy": 0}], "max_time_s": 15}]}
+    bad.write_text(json.dumps(doc))
+    assert cli.main(["bench", "--controllers", "goal", "--scenarios", str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "c1" in err and "radius" in err
+    assert not out.exists()
+    bad.write_text("{not json")
+    assert cli.main(["bench", "--controllers", "goal", "--scenarios", str(bad), "--out", str(out)]) == 2
+    assert "not valid JSON" in capsys.readouterr().err and not out.exists()
+    assert cli.main(["bench", "--controllers", "nope", "--episodes", "2", "--out", str(out)]) == 2
+    assert not out.exists()
+
+
+def test_scenario_file_and_merge(tmp_path):
+    from pierflow.scenarios import save, suite
+    path = save(tmp_path / "cases.json", suite("eval", 5, start=11))
+    scen, source = bench.file_suite(path)
+    assert source["count"] == 5 and source["digest"] == bench.evaluation_suite(5, 11)[1]["digest"]
+    a = bench.run(["goal"], scen, source, latency_queries=0, progress=False, log=None, mode="sequential")
+    b = json.loads(json.dumps(a))
+    b["controllers"]["goal2"] = b["controllers"].pop("goal")
+    for r in b["episodes"]:
+        r["controller"] = "goal2"
+    m = bench.merge([a, b])
+    assert set(m["controllers"]) == {"goal", "goal2"} and len(m["episodes"]) == 10
+    b["scenarios"]["digest"] = "other"
+    with pytest.raises(bench.BenchError):
+        bench.merge([a, b])
+
+
+def test_reproduce_builds_once_and_rebuilds_only_what_changed(tmp_path):
+    """The whole pipeline at toy size: collect -> train x4 -> bench -> ablate -> report;
+    a rerun skips every step, a changed ablation setting rebuilds the ablation only."""
+    from pierflow import reproduce
+    tiny = {"rollouts": 2, "epochs": 1, "batch_size": 64, "controllers": ["cbf", "bc", "pierflow"],
+            "episodes": 2, "latency_queries": 0, "ablate_episodes": 2, "steps": [1, 2], "candidates": [1, 2]}
+    logs = []
+    rec = reproduce.run("quick", root=tmp_path, overrides=tiny, log=logs.append)
+    assert set(rec) == {"collect", "train-pierflow", "train-pierflow-action-only", "train-bc", "train-ddpm",
+                        "bench", "ablate"}
+    doc = bench.load_results(rec["bench"]["outputs"]["results"])
+    assert set(doc["controllers"]) == {"cbf", "bc", "pierflow"} and len(doc["episodes"]) == 6
+    abl = json.loads(open(rec["ablate"]["outputs"]["results"]).read())
+    assert [r["k"] for r in abl["steps"]] == [1, 2] and len(abl["physics"]) == 2
+    assert (tmp_path / "quick.md").exists()
+    stamps = {k: v["finished"] + v["hash"] for k, v in rec.items()}
+
+    logs.clear()
+    again = reproduce.run("quick", root=tmp_path, overrides=tiny, log=logs.append)
+    assert {k: v["finished"] + v["hash"] for k, v in again.items()} == stamps
+    assert sum("skipped" in m for m in logs) == 7
+
+    logs.clear()
+    changed = reproduce.run("quick", root=tmp_path, overrides=dict(tiny, candidates=[1, 3]), log=logs.append)
+    assert [m for m in logs if "building" in m] == [m for m in logs if m.startswith("[ablate] building")]
+    assert changed["ablate"]["hash"] != rec["ablate"]["hash"]
+    assert changed["bench"]["hash"] == rec["bench"]["hash"]
+    with pytest.raises(reproduce.ReproduceError):
+        reproduce.run("quick", root=tmp_path, overrides={"bogus": 1})

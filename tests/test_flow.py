@@ -1,0 +1,318 @@
+"""PIER-Flow: losses (Eq. 5, 6, 8, 9), sampler, latent bank, selector (Eq. 10), controller, checkpoints."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from pierflow import load_controller
+from pierflow.config import DT, GAMMA_SCALE, LAMBDA_PHYS, H
+from pierflow.controller import View
+from pierflow.flow import FlowPolicy, flow_losses, latent_bank
+from pierflow.networks import CheckpointError, count_parameters, load_checkpoint, save_checkpoint
+from pierflow.policy import PierFlowController, make_controller
+from pierflow.scenarios import sample
+from pierflow.selector import W_LIMIT, W_OBS, feasibility_cost, feasibility_cost_single, select
+from pierflow.sim import BatchSim, run_batch, run_episode
+
+
+def _model(kind="pierflow", seed=0):
+    torch.manual_seed(seed)
+    m = FlowPolicy(kind=kind)
+    with torch.no_grad():
+        m.net.normalizer.mean.normal_(0, 0.5)
+        m.net.normalizer.std.uniform_(0.5, 2.0)
+    return m.eval()
+
+
+def test_architecture_matches_paper():
+    m = FlowPolicy()
+    assert count_parameters(m) == 2_313_276            # "approximately 2.32 M"
+    lins = [l for l in m.net.mlp if isinstance(l, torch.nn.Linear)]
+    assert [l.in_features for l in lins] == [60 + 64 + 24, 1024, 1024, 1024]
+    assert lins[-1].out_features == 60
+    assert m.config() == {"kind": "pierflow", "lambda_phys": LAMBDA_PHYS, "gamma_scale": GAMMA_SCALE,
+                          "horizon": H, "dt": DT}
+    with pytest.raises(ValueError):
+        FlowPolicy(kind="bc")
+
+
+# ------------------------------------------------------------------------------ losses
+def _tiny():
+    """One sample, H = 2: expert commands (1, 0, 0) then (0, 1, 0); tau = 0.5, z0 = 0."""
+    A = torch.tensor([[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]])
+    z1 = GAMMA_SCALE * A.reshape(1, 6)
+    z0 = torch.zeros(1, 6)
+    tau = torch.tensor([0.5])
+    return A, z0, z1, tau
+
+
+def test_flow_and_state_loss_hand_computed_translation():
+    A, z0, z1, tau = _tiny()
+    v = (z1 - z0).clone()                                # the exact target velocity
+    l_flow, l_state = flow_losses(v, z0, z1, tau, A)
+    assert float(l_flow) == pytest.approx(0.0, abs=1e-12)
+    assert float(l_state) == pytest.approx(0.0, abs=1e-12)
+    delta = 2.0
+    v[0, 0] += delta                                     # error in v_x of step 0
+    l_flow, l_state = flow_losses(v, z0, z1, tau, A)
+    assert float(l_flow) == pytest.approx(delta ** 2 / 6)            # per-entry mean of Eq. (5)
+    # Eq. (6): z1_hat = z_tau + (1 - tau) v -> A_hat v_x0 off by 0.5 delta / gamma = 0.1 m/s;
+    # x is then off by 0.1 * dt at both steps, y and theta are exact.
+    ex = 0.5 * delta / GAMMA_SCALE * DT
+    assert float(l_state) == pytest.approx((ex ** 2 + ex ** 2) / 2, rel=1e-5)
+
+
+def test_state_loss_hand_computed_rotation():
+    A, z0, z1, tau = _tiny()
+    v = (z1 - z0).clone()
+    delta = 3.0
+    v[0, 2] += delta                                     # error in omega of step 0
+    l_flow, l_state = flow_losses(v, z0, z1, tau, A)
+    eps = 0.5 * delta / GAMMA_SCALE                      # omega_0 of A_hat
+    th1 = eps * DT
+    # step 1: (0.05, 0, th1) vs (0.05, 0, 0); step 2 applies (0, 1, 0) at heading th1
+    e1 = th1 ** 2
+    e2 = (math.sin(th1) * DT) ** 2 + ((math.cos(th1) - 1) * DT) ** 2 + th1 ** 2
+    assert float(l_flow) == pytest.approx(delta ** 2 / 6)
+    assert float(l_state) == pytest.approx((e1 + e2) / 2, rel=1e-4)
+
+
+def test_total_loss_and_action_only_variant():
+    obs = torch.randn(8, 24)
+    act = torch.rand(8, H, 3) * 2 - 1
+    for kind in ("pierflow", "pierflow-action-only"):
+        m = _model(kind)
+        g = torch.Generator().manual_seed(3)
+        loss, terms = m.compute_loss(obs, act, generator=g)
+        assert set(terms) == {"flow", "state", "total"}
+        if kind == "pierflow":
+            assert terms["total"] == pytest.approx(terms["flow"] + LAMBDA_PHYS * terms["state"], rel=1e-5)
+        else:
+            assert terms["total"] == pytest.approx(terms["flow"], rel=1e-6)
+        assert float(loss.detach()) == pytest.approx(terms["total"], rel=1e-6)
+        assert terms["state"] > 0
+
+
+def test_gradient_flows_through_state_loss():
+    m = _model().train()
+    obs, act = torch.randn(4, 24), torch.rand(4, H, 3)
+    z1 = GAMMA_SCALE * act.reshape(4, -1)
+    z0, tau = torch.randn(4, 60), torch.rand(4)
+    z_tau = (1 - tau[:, None]) * z0 + tau[:, None] * z1
+    v = m.net(obs, z_tau, tau)
+    _, l_state = flow_losses(v, z0, z1, tau, act)
+    l_state.backward()
+    grads = [p.grad for p in m.parameters() if p.requires_grad]
+    assert all(g is not None for g in grads)
+    first = m.net.mlp[0].weight.grad
+    assert float(first.abs().sum()) > 0                 # reaches the first layer through the rollout
+    # and the two variants really optimise different objectives
+    m2 = _model("pierflow-action-only").train()
+    m2.load_state_dict(m.state_dict())
+    for mm in (m, m2):
+        mm.zero_grad()
+        loss, _ = mm.compute_loss(obs, act, generator=torch.Generator().manual_seed(1))
+        loss.backward()
+    assert not torch.allclose(m.net.mlp[0].weight.grad, m2.net.mlp[0].weight.grad)
+
+
+# ------------------------------------------------------------------------------ sampler
+def test_euler_sampler_constant_field():
+    m = _model()
+    with torch.no_grad():
+        last = m.net.mlp[-1]
+        last.weight.zero_()
+        last.bias.copy_(torch.arange(60, dtype=torch.float32) / 10)
+    z0 = torch.randn(3, 60)
+    for k in (1, 4):
+        out = m.sample(torch.randn(3, 24), z0=z0, k=k)
+        assert out.shape == (3, H, 3)
+        expect = (z0 + last.bias) / GAMMA_SCALE            # constant velocity: exact for any k
+        assert torch.allclose(out.reshape(3, 60), expect, atol=1e-5)
+    z, path = m.integrate(torch.randn(3, 24), z0, k=4, return_path=True)
+    assert path.shape == (5, 3, 60) and torch.allclose(path[0], z0) and torch.allclose(path[-1], z)
+
+
+def test_latent_bank_fixed_and_consistent():
+    b2, b8 = latent_bank(2), latent_bank(8)
+    assert b2.shape == (2, 60) and b2.dtype == np.float32
+    assert np.all(b2[0] == 0)                            # z_0^(1) = 0, the noise mean
+    assert np.array_equal(b8[:2], b2)                    # rows never depend on M
+    assert np.array_equal(latent_bank(4, seed=0), latent_bank(4, seed=0))
+    assert not np.array_equal(latent_bank(4, seed=1)[1:], latent_bank(4, seed=0)[1:])
+    assert abs(float(b8[1:].std()) - 1.0) < 0.15
+
+
+def test_zero_noise_candidate_is_deterministic_and_matches_module():
+    m = _model()
+    scen = sample(3, "eval")
+    view = BatchSim([scen]).view([0]).item(0)
+    c1, c2 = PierFlowController(m, M=4), PierFlowController(m, M=4)
+    p1, p2 = c1.plan(view), c2.plan(view)
+    assert np.array_equal(p1.info["candidates"], p2.info["candidates"])
+    assert np.array_equal(c1.plan(view).info["candidates"], p1.info["candidates"])
+    obs = torch.tensor(np.repeat(view.obs[None], 4, 0), dtype=torch.float32)
+    for k in (1, 3):
+        c = PierFlowController(m, M=4, k=k)
+        ref = m.sample(obs, z0=torch.from_numpy(c.bank_np), k=k).numpy()   # the plain module path
+        got = c.plan(view).info["candidates"]
+        assert np.allclose(got, ref, atol=1e-5)
+    assert p1.chunk.shape == (H, 3) and len(p1.info["costs"]) == 4
+    assert np.array_equal(p1.chunk, p1.info["candidates"][p1.info["chosen"]])
+    z = c1.network_forward(view)
+    assert tuple(z.shape) == (1, 4, 60)
+
+
+def test_plan_batch_equals_plan_and_one_forward():
+    m = _model()
+    ctrl = PierFlowController(m, M=3)
+    sim = BatchSim([sample(i, "eval") for i in range(4)])
+    view = sim.view()
+    batch = ctrl.plan_batch(view)
+    single = np.stack([ctrl.plan(view.item(i)).chunk for i in range(4)])
+    assert batch.shape == (4, H, 3)
+    assert np.allclose(batch, single, atol=1e-5)
+    orig = ctrl._mlp_tail                                # count the batched network calls
+    rows = []
+    ctrl._mlp_tail = lambda x: (rows.append(x.shape[0]), orig(x))[1]
+    ctrl.plan_batch(view)
+    assert rows == [4 * 3]                               # ONE batched forward over N * M rows
+
+
+# ------------------------------------------------------------------------------ selector
+def test_selector_picks_the_safe_candidate():
+    # an obstacle 0.6 m ahead (radius 0.25): inflated reach 0.2 + 0.2 + 0.25 = 0.65 m
+    threats = np.array([[0.6, 0.0, 0.0, 0.0, 0.25], [-5.2, 0, 0, 0, 0], [-5.2, 0, 0, 0, 0]])
+    fwd = np.tile([1.0, 0.0, 0.0], (H, 1))
+    back = np.tile([-1.0, 0.0, 0.0], (H, 1))
+    cands = np.stack([fwd, back])
+    idx, costs = select(cands, threats, ego_v=np.zeros(2), E=2)
+    assert idx == 1 and costs[0] > costs[1]
+    # by hand: forward poses x = 0.05, 0.10 -> intrusions 0.65 - 0.55, 0.65 - 0.50
+    assert costs[0] == pytest.approx(W_OBS * (0.10 ** 2 + 0.15 ** 2), rel=1e-6)
+    # backing away: intrusions 0.65 - 0.65 = 0, 0.65 - 0.70 < 0 -> zero
+    assert costs[1] == pytest.approx(0.0, abs=1e-9)
+    # only the first E steps count: a violation later in the chunk is ignored
+    late = back.copy()
+    late[5:] = 3.0
+    assert select(np.stack([fwd, late]), threats, np.zeros(2), E=2)[0] == 1
+    # chassis limits: 1.5 m/s costs W_LIMIT * 0.5^2 per step
+    fast = np.tile([-1.5, 0.0, 0.0], (H, 1))
+    c = feasibility_cost(np.stack([back, fast]), threats, np.zeros(2), E=2, detail=True)
+    assert c["c_vel"][1] == pytest.approx(W_LIMIT * 0.25 * 2) and c["c_vel"][0] == 0
+    spin = np.tile([0.0, 0.0, 2.0], (H, 1))
+    assert feasibility_cost(spin[None], threats, np.zeros(2), E=2, detail=True)["c_yaw"][0] == \
+        pytest.approx(W_LIMIT * 1.0 * 2)
+    # ties go to the noise-mean candidate (index 0)
+    assert select(np.stack([back, back]), threats, np.zeros(2))[0] == 0
+
+
+def test_selector_predicts_obstacles_at_their_own_velocity():
+    # a world-static obstacle seen from a robot moving forward at 1 m/s has v_rel = -1 m/s
+    chunk = np.tile([1.0, 0.0, 0.0], (H, 1))[None]
+    static = np.array([[0.6, 0.1, 0.0, 0.0, 0.25]])
+    moving_rel = np.array([[0.6, 0.1, -1.0, 0.0, 0.25]])
+    a = feasibility_cost(chunk, static, None, E=2)
+    b = feasibility_cost(chunk, moving_rel, np.array([1.0, 0.0]), E=2)
+    assert np.allclose(a, b) and a[0] > 0
+
+
+def test_selector_single_query_path_agrees_with_numpy():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        M = int(rng.integers(1, 6))
+        cands = rng.normal(0, 0.9, (M, H, 3))
+        thr = np.c_[rng.normal(0, 0.5, (3, 2)), rng.normal(0, 1, (3, 2)), rng.uniform(0, 0.3, 3)]
+        ego = rng.normal(0, 0.5, 2)
+        for E_ in (1, 2, 4):
+            assert np.allclose(feasibility_cost(cands, thr, ego, E=E_), feasibility_cost_single(cands, thr, ego, E=E_))
+    batch = rng.normal(0, 0.9, (5, 2, H, 3))
+    thr = rng.normal(0, 0.5, (5, 3, 5))
+    thr[..., 4] = 0.25
+    ego = rng.normal(0, 0.5, (5, 2))
+    full = feasibility_cost(batch, thr, ego)
+    assert full.shape == (5, 2)
+    assert np.allclose(full, [feasibility_cost(batch[i], thr[i], ego[i]) for i in range(5)])
+
+
+# ------------------------------------------------------------------------------ controller
+def test_controller_interface_and_closed_loop():
+    m = _model()
+    ctrl = PierFlowController(m, M=2, k=1, E=2)
+    assert ctrl.name == "pierflow" and ctrl.learned and ctrl.execute_steps == 2
+    assert ctrl.network is m
+    scen = sample(0, "eval")
+    scen.max_time_s = 1.0
+    res = run_episode(scen, ctrl)
+    assert res.outcome in ("success", "collision", "timeout") and len(res.latency_ms) > 0
+    res_b = run_batch([scen], ctrl)[0]
+    assert res_b.outcome == res.outcome and res_b.time_s == pytest.approx(res.time_s)
+    off = PierFlowController(m, M=2, use_selector=False)
+    view = View.from_world(0.0, scen.start, scen.goal, scen.obstacles)
+    assert off.plan(view).info["chosen"] == 0
+
+
+def test_checkpoint_round_trip_and_refusals(tmp_path):
+    m = _model("pierflow-action-only")
+    path = tmp_path / "flow"
+    save_checkpoint(path, m, extra={"note": "test"})
+    m2, cfg = load_checkpoint(path, expect_kind="pierflow-action-only")
+    assert cfg["model"]["kind"] == "pierflow-action-only" and cfg["note"] == "test"
+    assert isinstance(m2, FlowPolicy) and m2.kind == "pierflow-action-only" and not m2.physics
+    obs, z0 = torch.randn(2, 24), torch.randn(2, 60)
+    assert torch.allclose(m.sample(obs, z0=z0), m2.sample(obs, z0=z0))
+    assert torch.equal(m.net.normalizer.std, m2.net.normalizer.std)     # normalisation travels along
+    ctrl = load_controller("pierflow-action-only", checkpoint=path, M=3, k=2)
+    assert ctrl.name == "pierflow-action-only" and ctrl.M == 3 and ctrl.k == 2
+    with pytest.raises(CheckpointError, match="expected 'pierflow'"):
+        load_checkpoint(path, expect_kind="pierflow")
+    wpath = tmp_path / "flow.safetensors"
+    data = wpath.read_bytes()
+    wpath.write_bytes(data[: len(data) // 2])             # truncated
+    with pytest.raises(CheckpointError, match="SHA-256"):
+        make_controller(checkpoint=path)
+    corrupt = bytearray(data)
+    corrupt[len(data) // 2] ^= 0xFF                       # one flipped byte
+    wpath.write_bytes(bytes(corrupt))
+    with pytest.raises(CheckpointError, match="truncated or corrupted"):
+        load_checkpoint(path)
+    (tmp_path / "flow.json").write_text("{not json")
+    with pytest.raises(CheckpointError, match="not valid JSON"):
+        load_checkpoint(path)
+
+
+def test_reference_policy_loads_in_one_call():
+    from pierflow.policy import CHECKPOINTS
+    ref = CHECKPOINTS["pierflow"].with_suffix(".json")
+    if not ref.exists():
+        with pytest.raises(CheckpointError, match="python -m pierflow train"):
+            load_controller("pierflow")
+        return
+    ctrl = load_controller("pierflow", M=4)
+    assert ctrl.M == 4 and ctrl.network.kind == "pierflow"
+    assert ctrl.checkpoint_config["training"]["epochs_done"] >= 1
+    scen = sample(0, "eval")
+    plan = ctrl.plan(View.from_world(0.0, scen.start, scen.goal, scen.obstacles))
+    assert plan.info["candidates"].shape == (4, H, 3) and np.all(np.isfinite(plan.chunk))
+
+
+
+def test_onnx_backend_matches_torch_when_installed():
+    m = _model()
+    with pytest.raises(ValueError):
+        PierFlowController(m, backend="tensorflow")
+    auto = PierFlowController(m, M=3, backend="auto")
+    assert auto.backend in ("torch", "onnx")
+    try:
+        import onnx  # noqa: F401
+        import onnxruntime  # noqa: F401
+    except ImportError:
+        assert auto.backend == "torch"
+        with pytest.raises(ImportError):
+            PierFlowController(m, backend="onnx")
+        return
+    view = BatchSim([sample(1, "eval")]).view([0]).item(0)
+    onnx_c, torch_c = PierFlowController(m, M=3, backend="onnx"), PierFlowController(m, M=3, backend="torch")
+    assert np.allclose(onnx_c.plan(view).info["candidates"], torch_c.plan(view).info["candidates"], atol=1e-5)
+    assert PierFlowController(m, M=3, k=2, backend="auto").backend == "torch"   # ONNX path is k = 1 only

@@ -1,0 +1,133 @@
+"""The generic trainer: split, normaliser, losses per epoch, best checkpoint, resume, CLI, other kinds."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from pierflow import dataset
+from pierflow.cli import main
+from pierflow.config import H
+from pierflow.networks import load_checkpoint
+from pierflow.train import TrainError, resolve_device, resume_paths, train
+
+
+def _toy(path, episodes=12, length=40, seed=0):
+    """A learnable synthetic dataset: the chunk is a smooth function of S_t."""
+    rng = np.random.default_rng(seed)
+    n = episodes * length
+    obs = rng.normal(0, 1, (n, 24)).astype(np.float32)
+    obs[:, 0] = np.abs(obs[:, 0]) * 2 + 0.5
+    base = np.tanh(obs[:, [1, 2]] * 0.8)
+    steps = np.linspace(0.5, 1.0, H)[None, :, None]
+    actions = np.zeros((n, H, 3), np.float32)
+    actions[:, :, :2] = base[:, None, :] * steps
+    ends = np.arange(1, episodes + 1) * length
+    dataset.save(path, obs=obs, actions=actions, state=np.zeros((n, 6)), episode_ends=ends,
+                 episode_seed=np.arange(episodes), meta={"note": "toy"})
+    return path
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    return _toy(tmp_path_factory.mktemp("data") / "toy.npz")
+
+
+def test_train_writes_best_checkpoint_with_provenance(toy, tmp_path):
+    out = tmp_path / "pf"
+    lines = []
+    s = train("pierflow", toy, out, epochs=3, batch_size=64, lr=1e-3, seed=0, log=lines.append, progress=False)
+    assert s["epochs"] == 3 and len(s["history"]) == 3
+    tr = [h["train"]["total"] for h in s["history"]]
+    assert tr[-1] < tr[0]                                      # it learns
+    for h in s["history"]:
+        assert set(h["val"]) == {"flow", "state", "total"} and all(np.isfinite(list(h["val"].values())))
+    best = min(range(3), key=lambda i: s["history"][i]["val"]["total"]) + 1
+    assert s["best_epoch"] == best
+    model, cfg = load_checkpoint(out, expect_kind="pierflow")
+    ds = dataset.load(toy)
+    assert cfg["dataset"]["sha256"] == dataset.content_hash(toy) == s["dataset_hash"]
+    assert cfg["training"]["epochs_done"] == 3 and cfg["training"]["best_epoch"] == best
+    assert cfg["training"]["final_val"]["total"] == pytest.approx(s["history"][-1]["val"]["total"])
+    assert "wall_s" in cfg["training"] and "command" in cfg["training"]
+    assert cfg["architecture"]["hidden"] == 1024 and len(cfg["normalization"]["std"]) == 24
+    # the normaliser holds the statistics of the training split (same split for every model)
+    tr_idx, va_idx = dataset.split(ds, 0.1, seed=0)
+    assert s["n_train"] == len(tr_idx) and s["n_val"] == len(va_idx)
+    assert torch.allclose(model.net.normalizer.mean, torch.from_numpy(ds.obs[tr_idx].mean(0)), atol=1e-5)
+    assert not any(p.exists() for p in resume_paths(out))      # resume state removed when done
+    assert any("best" in line for line in lines)
+
+
+def test_resume_continues_exactly(toy, tmp_path):
+    full = train("pierflow-action-only", toy, tmp_path / "a", epochs=2, batch_size=64, seed=1,
+                 log=None, progress=False)
+
+    def stop_after_first_epoch(line):
+        if line.startswith("epoch 1/2"):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train("pierflow-action-only", toy, tmp_path / "b", epochs=2, batch_size=64, seed=1,
+              log=stop_after_first_epoch, progress=False)
+    assert all(p.exists() for p in resume_paths(tmp_path / "b"))
+    res = train("pierflow-action-only", toy, tmp_path / "b", epochs=2, batch_size=64, seed=1,
+                log=None, progress=False, resume=True)
+    for h_a, h_b in zip(full["history"], res["history"]):
+        assert h_a["train"]["total"] == pytest.approx(h_b["train"]["total"], rel=1e-5)
+        assert h_a["val"]["total"] == pytest.approx(h_b["val"]["total"], rel=1e-5)
+    ma, _ = load_checkpoint(tmp_path / "a")
+    mb, _ = load_checkpoint(tmp_path / "b")
+    for (ka, va), (kb, vb) in zip(ma.state_dict().items(), mb.state_dict().items()):
+        assert ka == kb and torch.allclose(va, vb, atol=1e-5), ka
+    with pytest.raises(TrainError, match="no resume state"):
+        train("pierflow", toy, tmp_path / "c", epochs=1, resume=True, log=None, progress=False)
+
+
+@pytest.mark.parametrize("kind", ["bc", "ddpm"])
+def test_other_model_kinds_train_through_the_same_trainer(kind, toy, tmp_path):
+    s = train(kind, toy, tmp_path / kind, epochs=1, batch_size=128, log=None, progress=False)
+    model, cfg = load_checkpoint(tmp_path / kind, expect_kind=kind)
+    assert cfg["model"]["kind"] == kind and np.isfinite(s["final_val"]["total"])
+    ds = dataset.load(toy)
+    tr_idx, _ = dataset.split(ds, 0.1, seed=0)
+    assert torch.allclose(model.net.normalizer.mean, torch.from_numpy(ds.obs[tr_idx].mean(0)), atol=1e-5)
+
+
+def test_cli_and_bad_input(toy, tmp_path, capsys):
+    out = tmp_path / "cli"
+    rc = main(["train", "--model", "pierflow", "--data", str(toy), "--out", str(out), "--epochs", "1",
+               "--batch-size", "128", "--no-progress"])
+    assert rc == 0 and (tmp_path / "cli.safetensors").exists()
+    cfg = json.loads((tmp_path / "cli.json").read_text())
+    assert "--model pierflow" in cfg["training"]["command"]
+    assert main(["train", "--model", "pierflow", "--data", str(tmp_path / "missing.npz"), "--out",
+                 str(out)]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["train", "--model", "bc", "--data", str(toy), "--out", str(out), "--epochs", "0"]) == 2
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    assert main(["train", "--model", "bc", "--data", str(tmp_path / "junk.npz"), "--out", str(out)]) == 2
+    if not torch.cuda.is_available():
+        with pytest.raises(TrainError, match="no CUDA"):
+            resolve_device("cuda")
+    assert resolve_device("cpu").type == "cpu"
+
+
+def test_constant_features_keep_unit_scale():
+    from pierflow.networks import Normalizer
+    from pierflow.train import fit_normalizer
+    obs = np.random.default_rng(0).normal(0, 2, (500, 24)).astype(np.float32)
+    obs[:, 5] = 0.0                                            # the expert never turns
+    n = Normalizer()
+    fit_normalizer(n, obs)
+    assert float(n.std[5]) == 1.0 and abs(float(n.std[0]) - 2.0) < 0.2
+    x = torch.zeros(1, 24)
+    x[0, 5] = 0.01                                             # a small learned yaw rate stays small
+    assert abs(float(n(x)[0, 5])) < 0.02
+
+
+def test_time_budget_fixes_the_number_of_epochs(toy, tmp_path):
+    lines = []
+    s = train("bc", toy, tmp_path / "tb", epochs=50, batch_size=128, time_budget_s=1e-3, log=lines.append,
+              progress=False)
+    assert s["epochs"] == 1 and any("time budget" in line for line in lines)
