@@ -81,9 +81,13 @@ def run(scenarios, source: dict, groups=GROUPS, steps=STEPS, candidates=CANDIDAT
                 summary.update(info)
                 if latency_queries:
                     before = lat.set_threads(None)
-                    block = lat.controller_block(lat.load(name, **kw), latency_queries, threads=1)
+                    ctrl = lat.load(name, **kw)
+                    block = lat.controller_block(ctrl, latency_queries, threads=1)
                     lat.set_threads(before)
                     summary["latency_ms"], summary["network_ms"] = block["latency_ms"], block["network_ms"]
+                    ck = getattr(ctrl, "checkpoint_config", None)
+                    if isinstance(ck, dict) and ck.get("sha256"):
+                        summary["weights_sha256"] = ck["sha256"][:12]
                 else:
                     summary["latency_ms"] = summary["network_ms"] = None
                 summary["failures"] = [r for r in eps if r["outcome"] != "success"]
@@ -161,3 +165,16 @@ def _cli(args) -> int:
               progress=not args.no_progress)
     write_outputs(doc, args.out, args.md, args.figure)
     return 0
+
+
+def merge(docs) -> dict:
+    """One ablation document from runs of different groups on the same scenarios (later wins)."""
+    if not docs:
+        raise PierflowError("ablate merge: nothing to merge")
+    if len({d["scenarios"].get("digest") for d in docs}) != 1:
+        raise PierflowError("ablate merge: the runs used different scenarios")
+    out = dict(docs[0])
+    for d in docs[1:]:
+        out.update({g: d[g] for g in GROUPS if g in d})
+    out["wall_s"] = round(sum(d.get("wall_s", 0.0) for d in docs), 2)
+    return out

@@ -312,7 +312,7 @@ def check_results(doc) -> dict:
     for key in ("machine", "scenarios", "controllers", "episodes"):
         if key not in doc:
             raise BenchError(f"results: missing field '{key}'")
-    count = doc["scenarios"].get("count")
+    count = doc["scenarios"].get("shard_count", doc["scenarios"].get("count"))
     for name, c in doc["controllers"].items():
         for key in ("episodes", "success_rate", "collision_rate", "timeout_rate", "min_clearance_m",
                     "latency_ms"):
@@ -340,21 +340,57 @@ def load_results(path) -> dict:
     return check_results(doc)
 
 
+def shard(scenarios, source: dict, spec: str):
+    """Part ``i`` of ``n`` (``"i/n"``) of a scenario list: a contiguous block, ``source`` marked."""
+    try:
+        i, n = (int(v) for v in spec.split("/"))
+    except ValueError:
+        raise BenchError(f"--shard {spec!r}: write i/n, e.g. 0/2") from None
+    if not 0 <= i < n:
+        raise BenchError(f"--shard {spec!r}: need 0 <= i < n")
+    lo, hi = i * len(scenarios) // n, (i + 1) * len(scenarios) // n
+    return scenarios[lo:hi], dict(source, shard=[i, n], shard_count=hi - lo)
+
+
 def merge(docs) -> dict:
-    """One results document from several runs on the same scenarios (later runs win)."""
+    """One results document from several runs on the same scenarios.
+
+    Runs of different controllers are put side by side (a controller run twice: the later run
+    wins).  Runs made with ``--shard i/n`` are joined: the episode rows of all n shards of a
+    controller are concatenated and its summary recomputed from them (latency from shard 0,
+    ``wall_s`` the sum over shards).
+    """
     if not docs:
         raise BenchError("merge: nothing to merge")
     digests = {d["scenarios"].get("digest") for d in docs}
     if len(digests) != 1:
         raise BenchError("merge: the results were run on different scenarios")
     out = json.loads(json.dumps(docs[0]))
+    for key in ("shard", "shard_count"):
+        out["scenarios"].pop(key, None)
     out["controllers"], out["episodes"] = {}, []
-    for d in docs:
-        for name, c in d["controllers"].items():
-            out["controllers"][name] = c
-    for name in out["controllers"]:
-        src = [d for d in docs if name in d["controllers"]][-1]
-        out["episodes"] += [r for r in src["episodes"] if r["controller"] == name]
+    names = list(dict.fromkeys(n for d in docs for n in d["controllers"]))
+    for name in names:
+        runs = [d for d in docs if name in d["controllers"]]
+        shards = [d for d in runs if "shard" in d["scenarios"]]
+        if not shards:
+            src = runs[-1]
+            out["controllers"][name] = src["controllers"][name]
+            out["episodes"] += [r for r in src["episodes"] if r["controller"] == name]
+            continue
+        n = shards[0]["scenarios"]["shard"][1]
+        by_i = {d["scenarios"]["shard"][0]: d for d in shards if d["scenarios"]["shard"][1] == n}
+        if sorted(by_i) != list(range(n)):
+            raise BenchError(f"merge: controller '{name}' has shards {sorted(by_i)} of {n}")
+        rows = [r for i in range(n) for r in by_i[i]["episodes"] if r["controller"] == name]
+        first = by_i[0]["controllers"][name]
+        summary = summarize(rows)
+        for key, val in first.items():
+            summary.setdefault(key, val)
+        summary["wall_s"] = round(sum(by_i[i]["controllers"][name]["wall_s"] for i in range(n)), 3)
+        summary["shards"] = n
+        out["controllers"][name] = summary
+        out["episodes"] += rows
     return check_results(out)
 
 
@@ -384,6 +420,7 @@ def add_cli(sub) -> None:
     src.add_argument("--episodes", type=int, help="evaluation-family cases")
     src.add_argument("--scenarios", help="a scenario JSON file instead of the family")
     p.add_argument("--seed", type=int, default=0, help="first evaluation-family index (with --episodes)")
+    p.add_argument("--shard", help="run only part i of n of the scenarios (i/n); join with bench-merge")
     p.add_argument("--workers", type=int, default=2, help="processes for MPC / CBF episodes")
     p.add_argument("--batch-size", type=int, default=None, help="lockstep batch (default: all episodes)")
     p.add_argument("--latency-queries", type=int, default=None,
@@ -416,6 +453,8 @@ def _cli(args) -> int:
         scen, source = file_suite(args.scenarios)
     else:
         scen, source = evaluation_suite(args.episodes, args.seed)
+    if args.shard:
+        scen, source = shard(scen, source, args.shard)
     kwargs = lat.parse_checkpoints(args.checkpoint, names)
     doc = run(names, scen, source, workers=args.workers, latency_queries=args.latency_queries,
               controller_kwargs=kwargs, batch_size=args.batch_size, threads=args.threads or None,

@@ -39,9 +39,9 @@ the sample dataset (15 epochs, same trainer): mean squared error of the sampled 
 the expert's 0.40 (DDPM) and 0.33 (DDIM) at scale 10, 0.085 and 0.11 at scale 1 (BC: 0.035, the
 conditional mean).  ``gamma_scale=10`` remains selectable (``train(..., model_kwargs=...)``).
 
-Every decision is reproducible: the controllers draw ``x_T`` and the DDPM step noises from a
-fixed seed bank (``noise_bank``), the same for every decision and every episode of a batch,
-so a decision is a deterministic function of S_t (like PIER-Flow's fixed latents).
+Reproducibility: the controllers draw ``x_T`` and the DDPM step noises from a seeded generator
+restarted at every ``reset`` (fresh noise per decision, reproducible runs); a fixed noise bank
+(``noise_bank``, ``fresh_noise=False``) makes each decision a deterministic function of S_t.
 """
 from __future__ import annotations
 
@@ -243,15 +243,19 @@ class DiffusionPolicy(PolicyModel):
 class DiffusionController(Controller):
     """DDPM or DDIM behind the controller interface; one batched forward per denoising step.
 
-    The sampling noise comes from the fixed bank ``noise_bank(steps, noise_seed)`` (the same for
-    every decision and episode, so decisions are reproducible functions of S_t), or, with
-    ``fresh_noise=True``, from a seeded stream restarted by ``reset``.
+    The sampling noise (``x_T`` and, for DDPM, the step noises) is drawn fresh for every decision
+    from a seeded generator that ``reset`` restarts, so episodes and batched runs are
+    reproducible (``fresh_noise=True``, the default, as in Diffusion Policy).  ``fresh_noise=False``
+    uses the fixed bank ``noise_bank(steps, noise_seed)`` for every decision instead, making a
+    decision a deterministic function of S_t; measured on 30 eval cases with the reference DDIM
+    that fixed sample's systematic offset stalls the robot (0 successes against 8 with fresh
+    noise), so it is not the default.
     """
 
     learned = True
 
     def __init__(self, model: DiffusionPolicy, method: str = "ddpm", steps: int | None = None,
-                 noise_seed: int = 0, execute_steps: int = E, fresh_noise: bool = False):
+                 noise_seed: int = 0, execute_steps: int = E, fresh_noise: bool = True):
         self.model = model.eval()
         self.network = model.net
         self.method = method

@@ -189,13 +189,15 @@ def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_siz
           lr: float = DEFAULTS["lr"], seed: int = DEFAULTS["seed"], device: str = "auto", resume: bool = False,
           log=print, progress: bool = True, max_batches: int | None = None, keep_resume: bool = False,
           model_kwargs: dict | None = None, command: str | None = None, log_every: int = 10,
-          time_budget_s: float | None = None) -> dict:
+          time_budget_s: float | None = None, init_from=None) -> dict:
     """Train a ``kind`` model on a dataset and write its best checkpoint to ``out``.
 
     ``data_path`` is a dataset file (or an already loaded dataset object).  ``max_batches``
     caps the mini-batches per epoch (short demonstration runs).  ``time_budget_s`` fixes the
     number of epochs after the first one of this run: ``min(epochs, budget / seconds of that epoch)``
-    (the cosine schedule then follows the fixed number).  Returns a summary dict:
+    (the cosine schedule then follows the fixed number).  ``init_from`` starts from the weights of
+    an earlier checkpoint of the same kind and dataset (a warm restart: fresh Adam, a new cosine
+    cycle; the earlier epochs are recorded as ``previous_epochs``).  Returns a summary dict:
     ``checkpoint``, ``epochs``, ``best_epoch``, ``history`` (per epoch: ``train`` and ``val``
     loss terms, ``lr``, ``seconds``), ``final_train``, ``final_val``, ``best_val``, ``wall_s``,
     ``seconds_per_epoch``, ``dataset_hash``, ``n_train``, ``n_val``, ``device``, and ``steps``:
@@ -220,6 +222,18 @@ def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_siz
     torch.manual_seed(seed)
     model = build_model(kind, **(model_kwargs or {}))
     fit_normalizer(model.net.normalizer, obs_all[train_idx])   # statistics of the training split only
+    previous = None
+    if init_from is not None:
+        from .networks import load_checkpoint
+        init_model, init_cfg = load_checkpoint(init_from, expect_kind=kind)
+        if init_cfg.get("dataset", {}).get("sha256") != dhash:
+            raise TrainError(f"--init-from {init_from}: trained on another dataset")
+        model.load_state_dict(init_model.state_dict())
+        prev_tr = init_cfg.get("training", {})
+        previous = {"checkpoint": str(init_from), "epochs": prev_tr.get("epochs_total", prev_tr.get("epochs_done")),
+                    "wall_s": prev_tr.get("wall_s_total", prev_tr.get("wall_s")), "command": prev_tr.get("command"),
+                    "history": prev_tr.get("history")}
+        log(f"starting from {init_from} ({previous['epochs']} epochs trained before)")
     model.to(dev).train()
     tr_obs = torch.as_tensor(obs_all[train_idx], device=dev)
     tr_act = torch.as_tensor(act_all[train_idx], device=dev)
@@ -306,6 +320,7 @@ def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_siz
             extra = _extra(kind, source, dhash, epoch + 1, epochs, best_epoch, history, wall, batch_size,
                            lr, seed, dev, command, len(train_idx), len(val_idx), max_batches)
             extra["architecture"] = dict(model.net.arch)
+            _add_previous(extra, previous)
             extra["normalization"].update(mean=[round(float(x), 6) for x in model.net.normalizer.mean],
                                           std=[round(float(x), 6) for x in model.net.normalizer.std])
             save_checkpoint(out, model, extra=extra)
@@ -322,6 +337,7 @@ def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_siz
         cfg["training"] = _extra(kind, source, dhash, len(history), epochs, best_epoch, history, wall,
                                  batch_size, lr, seed, dev, command, len(train_idx), len(val_idx),
                                  max_batches)["training"]
+        _add_previous(cfg, previous)
         atomic_write_json(cpath, cfg)
     if not keep_resume:
         for p in resume_paths(out):
@@ -337,6 +353,17 @@ def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_siz
                "steps": steps}
     log(f"wrote {wpath} (best epoch {best_epoch}, val total {best_val:.4g}) in {wall:.0f} s")
     return summary
+
+
+def _add_previous(cfg: dict, previous: dict | None) -> None:
+    """Record a warm start (``init_from``) in a checkpoint config: totals over both runs."""
+    if not previous:
+        return
+    tr = cfg["training"]
+    tr["init_from"] = {k: previous[k] for k in ("checkpoint", "epochs", "wall_s", "command")}
+    tr["previous_history"] = previous["history"]
+    tr["epochs_total"] = (previous["epochs"] or 0) + tr["epochs_done"]
+    tr["wall_s_total"] = round((previous["wall_s"] or 0) + tr["wall_s"], 2)
 
 
 def _extra(kind, source, dhash, done, epochs, best_epoch, history, wall, batch_size, lr, seed, dev,
@@ -379,6 +406,7 @@ def add_cli(sub) -> None:
     p.add_argument("--max-batches", type=int, default=None, help="cap on mini-batches per epoch")
     p.add_argument("--keep-resume", action="store_true", help="keep OUT.resume.* after the run")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bars")
+    p.add_argument("--init-from", default=None, help="start from this checkpoint's weights (warm restart)")
     p.add_argument("--time-budget-min", type=float, default=None,
                    help="fix the number of epochs after the first so that training fits this many minutes")
     p.set_defaults(func=_cli)
@@ -393,6 +421,8 @@ def _command_line(args, data) -> str:
         cmd += f" --max-batches {args.max_batches}"
     if args.time_budget_min:
         cmd += f" --time-budget-min {args.time_budget_min:g}"
+    if args.init_from:
+        cmd += f" --init-from {args.init_from}"
     return cmd + (" --resume" if args.resume else "")
 
 
@@ -405,6 +435,7 @@ def _cli(args) -> int:
                     seed=args.seed, device=args.device, resume=args.resume, progress=not args.no_progress,
                     max_batches=args.max_batches, keep_resume=args.keep_resume,
                     time_budget_s=args.time_budget_min * 60 if args.time_budget_min else None,
+                    init_from=args.init_from,
                     command=_command_line(args, data))
     fv = summary["final_val"] or {}
     print(f"{args.model}: {summary['epochs']} epochs in {summary['wall_s']:.0f} s "

@@ -212,7 +212,8 @@ def test_checkpoints_round_trip_and_refuse_the_wrong_kind(ckpts):
 @pytest.mark.parametrize("name", ["bc", "ddpm", "ddim"])
 def test_controllers_return_finite_in_limit_reproducible_chunks(name, ckpts):
     ck = ckpts / ("bc" if name == "bc" else "ddpm")
-    ctrl = pierflow.load_controller(name, checkpoint=ck)
+    kw = {} if name == "bc" else {"fresh_noise": False}      # the fixed bank: batched == one by one
+    ctrl = pierflow.load_controller(name, checkpoint=ck, **kw)
     assert ctrl.name == name and ctrl.learned and ctrl.execute_steps == 2
     views = _random_views(6 if name == "ddpm" else 16)
     lim = np.array([V_MAX, V_MAX, W_MAX])
@@ -251,7 +252,7 @@ def test_reference_checkpoints_load_when_shipped():
 
 def test_fresh_noise_option_is_seeded_and_differs_from_the_bank(ckpts):
     from pierflow.diffusion import make_ddim
-    a = make_ddim(checkpoint=ckpts / "ddpm", fresh_noise=True)
+    a = make_ddim(checkpoint=ckpts / "ddpm")                # fresh noise is the default
     v = _random_views(1)[0]
     first, second = a.plan(v).chunk, a.plan(v).chunk
     a.reset()

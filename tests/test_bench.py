@@ -213,3 +213,21 @@ def test_reproduce_builds_once_and_rebuilds_only_what_changed(tmp_path):
     assert changed["bench"]["hash"] == rec["bench"]["hash"]
     with pytest.raises(reproduce.ReproduceError):
         reproduce.run("quick", root=tmp_path, overrides={"bogus": 1})
+
+
+def test_shards_join_into_the_full_run():
+    scen, src = bench.evaluation_suite(9, seed=2)
+    parts = []
+    for i in range(3):
+        sc, so = bench.shard(scen, src, f"{i}/3")
+        assert so["shard_count"] == 3 and so["digest"] == src["digest"]
+        parts.append(bench.check_results(bench.run(["goal"], sc, so, latency_queries=0, progress=False,
+                                                   log=None, mode="sequential")))
+    whole = bench.run(["goal"], scen, src, latency_queries=0, progress=False, log=None, mode="sequential")
+    joined = bench.merge(parts)
+    assert joined["episodes"] == whole["episodes"]
+    assert joined["controllers"]["goal"]["success_rate"] == whole["controllers"]["goal"]["success_rate"]
+    with pytest.raises(bench.BenchError):
+        bench.merge(parts[:2])                      # a missing shard is refused
+    with pytest.raises(bench.BenchError):
+        bench.shard(scen, src, "3/3")

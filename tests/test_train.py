@@ -131,3 +131,14 @@ def test_time_budget_fixes_the_number_of_epochs(toy, tmp_path):
     s = train("bc", toy, tmp_path / "tb", epochs=50, batch_size=128, time_budget_s=1e-3, log=lines.append,
               progress=False)
     assert s["epochs"] == 1 and any("time budget" in line for line in lines)
+
+
+def test_init_from_warm_restart_records_totals(toy, tmp_path):
+    train("pierflow", toy, tmp_path / "w1", epochs=1, batch_size=128, log=None, progress=False)
+    s = train("pierflow", toy, tmp_path / "w2", epochs=1, batch_size=128, log=None, progress=False,
+              init_from=tmp_path / "w1")
+    _, cfg = load_checkpoint(tmp_path / "w2")
+    assert cfg["training"]["epochs_total"] == 2 and cfg["training"]["init_from"]["epochs"] == 1
+    assert s["history"][0]["train"]["total"] < 1e3
+    with pytest.raises(Exception, match="expected 'pierflow'|holds"):
+        train("bc", toy, tmp_path / "w3", epochs=1, log=None, progress=False, init_from=tmp_path / "w1")

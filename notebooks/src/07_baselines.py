@@ -233,9 +233,11 @@ for name in ("cbf", "bc", "ddim", "ddpm", "pierflow"):
 4. **DDIM steps.** Sample with `DiffusionController(model, "ddim", steps=s)` for $s = 1, 2, 4, 8, 16$ and
    plot success rate and latency against $s$.  Where does DDIM with few steps break down, and why does
    the rectified flow not (chapter 04)?
-5. **Fresh noise.** The controllers use a fixed noise bank, so a decision is a function of
-   $\mathbf S_t$.  Load `make_ddim(fresh_noise=True)` (`from pierflow.diffusion import make_ddim`), which
-   draws new noise at every decision, and compare the jitter of consecutive chunks and the success rate.
+5. **Fixed noise.** The diffusion controllers draw fresh (seeded) noise at every decision, like
+   Diffusion Policy.  Load `make_ddim(fresh_noise=False)` (`from pierflow.diffusion import make_ddim`),
+   which reuses one fixed noise sample for every decision (a deterministic function of $\mathbf S_t$,
+   like PIER-Flow's fixed latents), and compare the success rate.  Why does a fixed sample of a
+   diffusion model behave so differently from the flow's noise-mean candidate?
 6. **The data scale of a diffusion model.** Train DDPM on the amplified chunk,
    `train("ddpm", ..., model_kwargs={"gamma_scale": 10.0})`, and compare its samples with the
    expert's on validation states.  Plot $\lVert \hat x_0 - x_0\rVert^2$ against $t$ for both models:
