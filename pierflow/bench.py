@@ -319,7 +319,7 @@ def check_results(doc) -> dict:
             if key not in c:
                 raise BenchError(f"results: controller '{name}' lacks '{key}'")
         rows = [r for r in doc["episodes"] if r["controller"] == name]
-        if len(rows) != c["episodes"] or (count is not None and len(rows) != count):
+        if len(rows) != c["episodes"] or (count is not None and len(rows) != count and "shards_run" not in c):
             raise BenchError(f"results: controller '{name}' has {len(rows)} episode rows, "
                              f"summary says {c['episodes']}, scenarios {count}")
         ids = [r["scenario"] for r in rows]
@@ -352,13 +352,14 @@ def shard(scenarios, source: dict, spec: str):
     return scenarios[lo:hi], dict(source, shard=[i, n], shard_count=hi - lo)
 
 
-def merge(docs) -> dict:
+def merge(docs, partial: bool = False) -> dict:
     """One results document from several runs on the same scenarios.
 
     Runs of different controllers are put side by side (a controller run twice: the later run
     wins).  Runs made with ``--shard i/n`` are joined: the episode rows of all n shards of a
     controller are concatenated and its summary recomputed from them (latency from shard 0,
-    ``wall_s`` the sum over shards).
+    ``wall_s`` the sum over shards).  With ``partial`` a controller may lack shards: its summary
+    then covers the shards present only and says so (``"shards_run"``, fewer ``episodes``).
     """
     if not docs:
         raise BenchError("merge: nothing to merge")
@@ -380,15 +381,18 @@ def merge(docs) -> dict:
             continue
         n = shards[0]["scenarios"]["shard"][1]
         by_i = {d["scenarios"]["shard"][0]: d for d in shards if d["scenarios"]["shard"][1] == n}
-        if sorted(by_i) != list(range(n)):
-            raise BenchError(f"merge: controller '{name}' has shards {sorted(by_i)} of {n}")
-        rows = [r for i in range(n) for r in by_i[i]["episodes"] if r["controller"] == name]
-        first = by_i[0]["controllers"][name]
+        have = sorted(by_i)
+        if have != list(range(n)) and not (partial and have):
+            raise BenchError(f"merge: controller '{name}' has shards {have} of {n}")
+        rows = [r for i in have for r in by_i[i]["episodes"] if r["controller"] == name]
+        first = by_i[have[0]]["controllers"][name]
         summary = summarize(rows)
         for key, val in first.items():
             summary.setdefault(key, val)
-        summary["wall_s"] = round(sum(by_i[i]["controllers"][name]["wall_s"] for i in range(n)), 3)
+        summary["wall_s"] = round(sum(by_i[i]["controllers"][name]["wall_s"] for i in have), 3)
         summary["shards"] = n
+        if have != list(range(n)):
+            summary["shards_run"] = have
         out["controllers"][name] = summary
         out["episodes"] += rows
     return check_results(out)
@@ -436,6 +440,7 @@ def add_cli(sub) -> None:
 
     m = sub.add_parser("bench-merge", help="merge benchmark results run on the same scenarios")
     m.add_argument("results", nargs="+")
+    m.add_argument("--partial", action="store_true", help="allow controllers with missing shards (flagged)")
     m.add_argument("--out", required=True)
     m.add_argument("--md")
     m.add_argument("--figure")
@@ -464,6 +469,6 @@ def _cli(args) -> int:
 
 
 def _cli_merge(args) -> int:
-    doc = merge([load_results(p) for p in args.results])
+    doc = merge([load_results(p) for p in args.results], partial=args.partial)
     write_outputs(doc, args.out, args.md, args.figure)
     return 0

@@ -64,7 +64,8 @@ def markdown_table(doc, paper: bool = True) -> str:
         ci = f" [{_pct(lo)}, {_pct(hi)}]" if lo is not None else ""
         frozen = f" ({c.get('frozen', 0)})"
         clear = "-" if c.get("min_clearance_m") is None else f"{c['min_clearance_m']:.3f}"
-        lines.append(f"| {label(name)} | {_pct(c['success_rate'])}{ci} | {_pct(c['collision_rate'])} | "
+        part = f" ({c['episodes']} cases)" if c["episodes"] != sc["count"] else ""
+        lines.append(f"| {label(name)}{part} | {_pct(c['success_rate'])}{ci} | {_pct(c['collision_rate'])} | "
                      f"{_pct(c['timeout_rate'])}{frozen} | {clear} | {_ms(c.get('latency_ms'), 'mean')} | "
                      f"{_ms(c.get('latency_ms'), 'p95')} | {c.get('wall_s', 0):.1f} |")
     if paper:

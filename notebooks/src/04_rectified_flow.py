@@ -98,7 +98,8 @@ for k, p in paths2.items():
 After one rectification a single Euler step reaches the modes.  The paper trains PIER-Flow once (no
 reflow) and relies on conditioning plus the candidate bank; chapter 09 measures how the number of
 Euler steps $k$ changes closed-loop success.
-
+"""),
+("md", r"""
 ## Exercises
 
 1. Move the two modes closer (`flow_toy.MODES`) until the one-step answer is a usable sample.  At

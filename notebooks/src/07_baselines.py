@@ -128,10 +128,14 @@ if data_file.exists():
 else:
     print("no dataset in data/ yet: run `python -m pierflow collect` (chapter 03)")"""),
 ("md", r"""
-The expert's chunks split into two groups, one per side.  On the same states BC's chunks pile up
-between them.  Now one constructed state: the robot 1 m before the obstacle, driving at it.  PIER-Flow
-is asked for $M = 8$ candidates (one batched forward); they fall on one side or the other and the
-selector (Eq. 10) picks a feasible one.
+The expert's chunks split into two groups, one per side, with few in between.  Read the learned
+policies' histograms with care: these dataset states are only *nearly* symmetric, and S_t still
+tells a well-fitted regressor which side the expert took, so BC trained on the full dataset follows
+the split here rather than averaging it.  Averaging bites where the observation itself is symmetric.
+Now one constructed, exactly symmetric state: the robot 1 m before the obstacle, driving at it.
+The expert (MPC) commits to one side; BC answers with a chunk close to the goal line, between the
+modes.  PIER-Flow is asked for $M = 8$ candidates (one batched forward); the printed lateral offsets
+show how far they spread to either side, and the selector (Eq. 10) picks the feasible one.
 """),
 ("code", """head_on = Scenario("head-on", start, goal, np.array([[1.5, 1.5, 0, 0, 0.3]]))
 v0 = np.array([0.5, 0.5]) / np.sqrt(2)
