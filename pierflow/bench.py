@@ -398,6 +398,25 @@ def merge(docs, partial: bool = False) -> dict:
     return check_results(out)
 
 
+def with_latency(doc, lat_doc, source: str = "latency.json") -> dict:
+    """Replace the latency blocks of a results document by those of one ``latency`` run.
+
+    Controllers timed side by side in one run, on a quiet machine, compare better than blocks
+    measured beside runs made at different times; ``latency_source`` says where they come from.
+    """
+    doc = json.loads(json.dumps(doc))
+    for name, c in doc["controllers"].items():
+        block = lat_doc["controllers"].get(name)
+        if block is None:
+            continue
+        c["latency_ms"], c["network_ms"] = block["latency_ms"], block.get("network_ms")
+        c["latency_threads"] = block.get("threads")
+        c["latency_source"] = source
+    doc["protocol"]["latency"] = dict(lat_doc.get("protocol", {}), source=source)
+    doc["machine"]["latency_machine"] = lat_doc.get("machine")
+    return doc
+
+
 def write_outputs(doc, out=None, md=None, figure=None, log=print) -> None:
     """Write the results JSON, the markdown table and the figure (each atomically)."""
     from . import viz_bench
@@ -441,6 +460,7 @@ def add_cli(sub) -> None:
     m = sub.add_parser("bench-merge", help="merge benchmark results run on the same scenarios")
     m.add_argument("results", nargs="+")
     m.add_argument("--partial", action="store_true", help="allow controllers with missing shards (flagged)")
+    m.add_argument("--latency", help="take the latency blocks from this `pierflow latency` JSON")
     m.add_argument("--out", required=True)
     m.add_argument("--md")
     m.add_argument("--figure")
@@ -470,5 +490,11 @@ def _cli(args) -> int:
 
 def _cli_merge(args) -> int:
     doc = merge([load_results(p) for p in args.results], partial=args.partial)
+    if args.latency:
+        try:
+            lat_doc = json.loads(Path(args.latency).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise BenchError(f"latency file {args.latency}: unreadable ({exc})") from None
+        doc = with_latency(doc, lat_doc, str(args.latency))
     write_outputs(doc, args.out, args.md, args.figure)
     return 0

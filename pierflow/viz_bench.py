@@ -56,8 +56,8 @@ def markdown_table(doc, paper: bool = True) -> str:
              f"(latency protocol, {doc.get('protocol', {}).get('latency', {}).get('threads', '?')} thread(s)).",
              "",
              "| Method | Success (%) [95 % CI] | Collision (%) | Timeout (%) (frozen) | Min clearance (m) "
-             "| Mean latency (ms) | P95 latency (ms) | Eval wall (s) |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| Mean latency (ms) | P50 latency (ms) | P95 latency (ms) | Eval wall (s) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for name in ordered(doc["controllers"]):
         c = doc["controllers"][name]
         lo, hi = c.get("success_ci95", (None, None))
@@ -67,7 +67,7 @@ def markdown_table(doc, paper: bool = True) -> str:
         part = f" ({c['episodes']} cases)" if c["episodes"] != sc["count"] else ""
         lines.append(f"| {label(name)}{part} | {_pct(c['success_rate'])}{ci} | {_pct(c['collision_rate'])} | "
                      f"{_pct(c['timeout_rate'])}{frozen} | {clear} | {_ms(c.get('latency_ms'), 'mean')} | "
-                     f"{_ms(c.get('latency_ms'), 'p95')} | {c.get('wall_s', 0):.1f} |")
+                     f"{_ms(c.get('latency_ms'), 'p50')} | {_ms(c.get('latency_ms'), 'p95')} | {c.get('wall_s', 0):.1f} |")
     if paper:
         lines += ["", "The paper's Table II (RTX 3090 workstation):", "",
                   "| Method | Success (%) | Collision (%) | Timeout (%) | Min clearance (m) "
@@ -200,12 +200,12 @@ def plot_steps(abl, ax=None, paper: bool = True):
     ax.set_xlabel("Euler integration steps k")
     ax.set_ylabel("success rate [%]")
     ax2 = ax.twinx()
-    ax2.plot(k, [r["latency_ms"]["mean"] if r.get("latency_ms") else np.nan for r in rows], "s-",
-             color="tab:red", label="mean latency (ours)")
+    ax2.plot(k, [r["latency_ms"]["p50"] if r.get("latency_ms") else np.nan for r in rows], "s-",
+             color="tab:red", label="median latency (ours)")
     if paper:
         ax2.plot(list(PAPER_STEPS), [v[2] for v in PAPER_STEPS.values()], "+--", color="tab:red",
                  alpha=0.5, label="latency (paper)")
-    ax2.set_ylabel("mean decision latency [ms]", color="tab:red")
+    ax2.set_ylabel("decision latency [ms] (ours: median, paper: mean)", color="tab:red")
     ax2.grid(False)
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
@@ -265,13 +265,15 @@ def ablation_markdown(abl) -> str:
         if not rows:
             continue
         out += [f"### {head}", "", "| Variant | Success (%) [95 % CI] | Collision (%) | Timeout (%) "
-                "| Min clearance (m) | Mean latency (ms) | P95 latency (ms) |", "|---|---|---|---|---|---|---|"]
+                "| Min clearance (m) | Mean latency (ms) | P50 latency (ms) | P95 latency (ms) |",
+                "|---|---|---|---|---|---|---|---|"]
         for r in rows:
             lo, hi = r["success_ci95"]
             out.append(f"| {r['label']} | {_pct(r['success_rate'])} [{_pct(lo)}, {_pct(hi)}] | "
                        f"{_pct(r['collision_rate'])} | {_pct(r['timeout_rate'])} | "
                        f"{'-' if r['min_clearance_m'] is None else format(r['min_clearance_m'], '.3f')} | "
-                       f"{_ms(r.get('latency_ms'), 'mean')} | {_ms(r.get('latency_ms'), 'p95')} |")
+                       f"{_ms(r.get('latency_ms'), 'mean')} | {_ms(r.get('latency_ms'), 'p50')} | "
+                       f"{_ms(r.get('latency_ms'), 'p95')} |")
         out.append("")
     return "\n".join(out)
 
