@@ -282,20 +282,24 @@ def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), s
         rate = sum(d["kept"] for d in done.values()) / (len(done) * chunk) if done else 0.9
         return kept + ahead + len(pending) * chunk * max(rate, 0.5) < target
 
+    def finished(c, info) -> None:
+        """Book a finished chunk: progress bar, and the --max-chunks stop."""
+        nonlocal ran, stop
+        done[c] = info
+        ran += 1
+        if bar is not None:
+            bar.n = min(target, prefix_kept()[0])
+            bar.refresh()
+        if max_chunks is not None and ran >= max_chunks:
+            stop = True
+
     next_c = 0
     try:
         if workers == 1:
             while prefix_kept()[0] < target and not stop:
                 while next_c in done:
                     next_c += 1
-                info = collect_chunk(job(next_c))
-                done[next_c] = info
-                ran += 1
-                if bar is not None:
-                    bar.n = min(target, prefix_kept()[0])
-                    bar.refresh()
-                if max_chunks is not None and ran >= max_chunks:
-                    stop = True
+                finished(next_c, collect_chunk(job(next_c)))
         else:
             with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker) as pool:
                 pending = {}
@@ -310,14 +314,7 @@ def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), s
                     if not pending:
                         break
                     fut = next(iter(_wait_first(pending)))
-                    c = pending.pop(fut)
-                    done[c] = fut.result()
-                    ran += 1
-                    if bar is not None:
-                        bar.n = min(target, prefix_kept()[0])
-                        bar.refresh()
-                    if max_chunks is not None and ran >= max_chunks:
-                        stop = True
+                    finished(pending.pop(fut), fut.result())
                 for fut in list(pending):
                     fut.cancel()
     finally:
