@@ -468,10 +468,7 @@ def add_cli(sub) -> None:
 
 
 def _cli(args) -> int:
-    try:
-        names = parse_names(args.controllers)
-    except ValueError as exc:
-        raise BenchError(str(exc)) from None
+    names = parse_names(args.controllers)   # refuses unknown names (a PierflowError)
     if args.workers < 1:
         raise BenchError("--workers must be >= 1")
     if args.scenarios:

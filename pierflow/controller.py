@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .config import DT, H, V_MAX
+from .errors import PierflowError
 from .observation import observe
 
 
@@ -138,13 +139,17 @@ REGISTRY = {
 PAPER_CONTROLLERS = ("mpc", "cbf", "bc", "ddpm", "ddim", "pierflow")
 
 
+class UnknownControllerError(PierflowError, ValueError):
+    """A controller name that is not in ``REGISTRY``; the message lists the valid ones."""
+
+
 def load_controller(name: str, **kwargs) -> Controller:
     """The controller ``name`` (see ``REGISTRY``), with the reference weights in ``data/``.
 
     Keyword arguments go to the controller (e.g. ``checkpoint=``, ``M=``, ``k=``).
     """
     if name not in REGISTRY:
-        raise ValueError(f"unknown controller {name!r}; choose from {', '.join(REGISTRY)}")
+        raise UnknownControllerError(f"unknown controller {name!r}; choose from {', '.join(REGISTRY)}")
     module, attr = REGISTRY[name].split(":")
     return getattr(importlib.import_module(module), attr)(**kwargs)
 
@@ -154,5 +159,5 @@ def parse_names(text: str) -> list[str]:
     names = [n.strip() for n in text.split(",") if n.strip()]
     bad = [n for n in names if n not in REGISTRY]
     if bad or not names:
-        raise ValueError(f"unknown controller(s) {bad or text!r}; choose from {', '.join(REGISTRY)}")
+        raise UnknownControllerError(f"unknown controller(s) {bad or text!r}; choose from {', '.join(REGISTRY)}")
     return names

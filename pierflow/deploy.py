@@ -721,10 +721,7 @@ def _cli(args) -> int:
     from .controller import parse_names
     fl = parse_faults(args.faults)     # refuse a bad spec before any work
     if args.all:
-        try:
-            names = parse_names(args.controllers)
-        except ValueError as exc:
-            raise DeployError(str(exc)) from None
+        names = parse_names(args.controllers)   # refuses unknown names (a PierflowError)
         print(f"deploy --all: {len(SCENARIOS)} scenarios x {len(names)} controllers, latency {args.latency}")
         res = run_table(names, latency=args.latency, seed=args.seed, faults=fl)
         write_table(res, args.out, args.latency, args.seed, html=args.html)

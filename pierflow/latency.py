@@ -185,10 +185,7 @@ def add_cli(sub) -> None:
 
 
 def _cli(args) -> int:
-    try:
-        names = parse_names(args.controllers)
-    except ValueError as exc:
-        raise PierflowError(str(exc)) from None
+    names = parse_names(args.controllers)   # refuses unknown names (a PierflowError)
     threads = args.threads or None
     doc = run(names, queries=args.queries, warmup=args.warmup, seed=args.seed, threads=threads,
               controller_kwargs=parse_checkpoints(args.checkpoint, names))
