@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .config import DT, H, V_MAX
+from .config import DT, V_MAX, H
 from .errors import PierflowError
 from .observation import observe
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import DUMMY_DIST, DT, H, K, OBS_DIM, R_ROB
+from .config import DT, DUMMY_DIST, OBS_DIM, R_ROB, H, K
 
 HORIZON_S = H * DT
 DUMMY_FEATURE = (DUMMY_DIST, -1.0, 0.0, 0.0, 0.0)

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .config import DT, E, GOAL_TOL, R_ROB, TAU_V, V_MAX, W_MAX
+from .config import DT, GOAL_TOL, R_ROB, TAU_V, V_MAX, W_MAX
 from .controller import Controller, View
 
 OUTCOMES = ("success", "collision", "timeout")

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import D_SAFE, K, R_ROB
+from .config import D_SAFE, R_ROB, K
 from .kinematics import rollout
 
 ROBOT_COLOR = "tab:blue"

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import torch
 
-from pierflow.config import DUMMY_DIST, K, OBS_DIM, R_ROB
+from pierflow.config import DUMMY_DIST, OBS_DIM, R_ROB, K
 from pierflow.observation import observe, observe_torch
 
 

@@ -3,8 +3,7 @@ import numpy as np
 from pierflow.config import DT, R_ROB
 from pierflow.controller import Controller, GoToGoal, Plan
 from pierflow.scenarios import Scenario, suite
-from pierflow.sim import (LAG, BatchSim, chassis_step, run_batch, run_episode, saturate,
-                          swept_min_distance)
+from pierflow.sim import LAG, BatchSim, chassis_step, run_batch, run_episode, saturate, swept_min_distance
 
 
 def _scenario(obstacles=(), start=(0, 0, 0, 0, 0, 0), goal=(3, 0, 0), max_time=5.0, sid="t"):
