@@ -25,7 +25,6 @@ from . import latency as lat
 from .config import M as M_REF
 from .config import quick_or
 from .errors import PierflowError
-from .io import atomic_write_json, atomic_write_text
 from .stats import machine_info
 
 STEPS = (1, 5, 10, 15, 20)
@@ -107,15 +106,10 @@ def run(scenarios, source: dict, groups=GROUPS, steps=STEPS, candidates=CANDIDAT
 
 
 def write_outputs(doc, out, md=None, figure=None, log=print) -> None:
+    """Write the ablations JSON, their markdown tables and figure."""
     from . import viz_bench
-    atomic_write_json(out, doc)
-    log(f"wrote the ablations to {out}")
-    if md:
-        atomic_write_text(md, viz_bench.ablation_markdown(doc))
-        log(f"wrote the ablation tables to {md}")
-    if figure:
-        viz_bench.save_figure(viz_bench.figure_ablations(doc), figure)
-        log(f"wrote the ablation figure to {figure}")
+    bench.write_files(doc, out, "the ablations", md, viz_bench.ablation_markdown, figure,
+                      viz_bench.figure_ablations, log)
 
 
 def _ints(text: str) -> tuple[int, ...]:

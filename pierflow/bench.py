@@ -417,19 +417,25 @@ def with_latency(doc, lat_doc, source: str = "latency.json") -> dict:
     return doc
 
 
-def write_outputs(doc, out=None, md=None, figure=None, log=print) -> None:
-    """Write the results JSON, the markdown table and the figure (each atomically)."""
+def write_files(doc, out, what: str, md=None, markdown=None, figure=None, draw=None, log=print) -> None:
+    """Write a results JSON, its markdown (``markdown(doc)``) and its figure (``draw(doc)``), each atomically."""
     from . import viz_bench
     if out:
         atomic_write_json(out, doc)
-        log(f"wrote results of {len(doc['controllers'])} controller(s) x {doc['scenarios']['count']} "
-            f"episodes to {out}")
+        log(f"wrote {what} to {out}")
     if md:
-        atomic_write_text(md, viz_bench.markdown_table(doc))
-        log(f"wrote the markdown table to {md}")
+        atomic_write_text(md, markdown(doc))
+        log(f"wrote the markdown table(s) to {md}")
     if figure:
-        viz_bench.save_figure(viz_bench.figure_benchmark(doc), figure)
-        log(f"wrote the success-vs-latency figure to {figure}")
+        viz_bench.save_figure(draw(doc), figure)
+        log(f"wrote the figure to {figure}")
+
+
+def write_outputs(doc, out=None, md=None, figure=None, log=print) -> None:
+    """Write the results JSON, the markdown table and the success-vs-latency figure."""
+    from . import viz_bench
+    write_files(doc, out, f"results of {len(doc['controllers'])} controller(s) x {doc['scenarios']['count']} episodes",
+                md, viz_bench.markdown_table, figure, viz_bench.figure_benchmark, log)
 
 
 # ----------------------------------------------------------------------------------------
