@@ -18,13 +18,13 @@ $(STAMP): environment.txt pyproject.toml
 # quick mode shrinks every long loop; results are still real runs of the same code
 test: $(STAMP)
 	PIERFLOW_QUICK=1 MPLBACKEND=Agg $(PY) -m pytest -q -n 2 --dist loadfile tests \
-	  --nbmake notebooks --nbmake-timeout=900
+	  --nbmake notebooks --nbmake-timeout=300
 
 test-package: $(STAMP)
 	PIERFLOW_QUICK=1 MPLBACKEND=Agg $(PY) -m pytest -q tests
 
 test-notebooks: $(STAMP)
-	PIERFLOW_QUICK=1 MPLBACKEND=Agg $(PY) -m pytest -q --nbmake notebooks --nbmake-timeout=900
+	PIERFLOW_QUICK=1 MPLBACKEND=Agg $(PY) -m pytest -q --nbmake notebooks --nbmake-timeout=300
 
 reproduce: $(STAMP)
 	$(PY) -m pierflow reproduce --profile quick

@@ -134,6 +134,7 @@ REGISTRY = {
     "ddpm": "pierflow.diffusion:make_ddpm",
     "ddim": "pierflow.diffusion:make_ddim",
     "pierflow": "pierflow.policy:make_controller",
+    "pierflow-fp32": "pierflow.policy:make_fp32",
     "pierflow-action-only": "pierflow.policy:make_action_only",
 }
 PAPER_CONTROLLERS = ("mpc", "cbf", "bc", "ddpm", "ddim", "pierflow")

@@ -124,6 +124,8 @@ def controller_block(controller: Controller, queries: int, warmup: int = WARMUP_
              "threads": n_threads, "queries": len(raw["latency_ms"]), "warmup": max(warmup, WARMUP_MIN),
              "episodes": raw["episodes"], "execute_steps": controller.execute_steps,
              "wall_s": round(time.perf_counter() - t0, 3)}
+    if getattr(controller, "backend", None):
+        block["backend"] = controller.backend
     return block
 
 
@@ -148,8 +150,9 @@ def run(names, queries: int = 300, warmup: int = WARMUP_MIN, seed: int = 0, thre
         if log:
             lm, nm = block["latency_ms"], block["network_ms"]
             extra = f"  network p50 {nm['p50']:.3f} ms" if nm else ""
+            backend = f", {block['backend']}" if block.get("backend") else ""
             log(f"{name:>22}: mean {lm['mean']:.3f}  p50 {lm['p50']:.3f}  p95 {lm['p95']:.3f}  "
-                f"max {lm['max']:.3f} ms  ({block['queries']} queries, {block['threads']} threads){extra}")
+                f"max {lm['max']:.3f} ms  ({block['queries']} queries, {block['threads']} threads{backend}){extra}")
     doc["machine"]["torch_threads"] = set_threads(None)
     return doc
 

@@ -18,10 +18,12 @@ observation.  ``network_forward`` times exactly this network evaluation (the k v
 calls over the M rows) so that ``latency_ms - network_ms`` is the cost of everything else.
 Call ``refresh()`` after changing the weights of ``.network``.
 
-``backend="onnx"`` runs the same single-query network (k = 1) in ONNX Runtime, built from the
-weights in memory (an optional extra: ``onnxruntime`` and ``onnx`` must be installed; on this
-project's 2-core AMD CPU its small-batch GEMM was about 1.5 times faster than torch's).  ``"auto"``
-uses it when available, else torch; batched planning and k > 1 always use torch.
+Backends.  ``backend="torch"`` (float32, the reference) evaluates the network as above;
+``"onnx"`` runs the same folded graph in ONNX Runtime (float32) and ``"onnx-int8"`` with the three
+large layers in int8 (``pierflow.ort_backend``: why, and what it costs).  Every path of a
+controller, single queries, batched planning and any k, goes through its one backend, so the
+benchmark measures the network that the latency figure times.  ``"auto"`` (the default of
+``load_controller``) is ``DEFAULT_BACKEND`` when onnxruntime is installed, else torch.
 """
 from __future__ import annotations
 
@@ -29,6 +31,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from . import ort_backend
 from .config import DATA_DIR, DT
 from .config import E as E_DEFAULT
 from .config import M as M_DEFAULT
@@ -37,6 +40,8 @@ from .flow import FlowPolicy, latent_bank
 from .networks import CheckpointError, checkpoint_paths, load_checkpoint
 from .selector import feasibility_cost, feasibility_cost_single
 
+BACKENDS = ("torch", "onnx", "onnx-int8", "auto")
+DEFAULT_BACKEND = "onnx-int8"   # what "auto" picks when onnxruntime is installed (measured: data/results/README.md)
 CHECKPOINTS = {"pierflow": DATA_DIR / "checkpoints" / "pierflow",
                "pierflow-action-only": DATA_DIR / "checkpoints" / "pierflow-action-only"}
 
@@ -66,8 +71,8 @@ class PierFlowController(Controller):
         self.use_selector = bool(use_selector)
         if name:
             self.name = name
-        if backend not in ("torch", "onnx", "auto"):
-            raise ValueError(f"PierFlowController: backend must be torch, onnx or auto, got {backend!r}")
+        if backend not in BACKENDS:
+            raise ValueError(f"PierFlowController: backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
         self.requested_backend = backend
         self.threads = threads
         self.refresh()
@@ -99,12 +104,17 @@ class PierFlowController(Controller):
         self._obs1 = torch.zeros(1, a["obs_dim"])       # preallocated single-query input
         self._obs1_np = self._obs1.numpy()              # shares memory with _obs1
         self._ort = None
-        self.backend = "torch"
-        if self.requested_backend != "torch" and self.k == 1:
-            self._ort = _onnx_session(self)
-            if self._ort is None and self.requested_backend == "onnx":
-                raise ImportError("backend='onnx' needs the onnxruntime and onnx packages")
-            self.backend = "onnx" if self._ort is not None else "torch"
+        want = self.requested_backend
+        if want == "auto":
+            want = DEFAULT_BACKEND if ort_backend.available() else "torch"
+        if want != "torch":
+            if not ort_backend.available():
+                raise ImportError(f"backend={want!r} needs the onnxruntime and onnx packages")
+            graph = ort_backend.decision_graph(self._WsT.numpy(), self._bank_pre.numpy(), self.bank_np,
+                                               self._WzT.numpy(), self._c.numpy(),
+                                               [(W.numpy(), b.numpy()) for W, b in self._rest], self.k)
+            self._ort = ort_backend.session(graph, "int8" if want == "onnx-int8" else "fp32", self.threads or 1)
+        self.backend = want
 
     def reset(self, scenario=None) -> None:
         """Nothing to forget: the latent bank is fixed, so consecutive frames stay consistent."""
@@ -137,15 +147,19 @@ class PierFlowController(Controller):
     # ------------------------------------------------------------------ the interface
     def candidates(self, obs) -> np.ndarray:
         """Unscaled candidate chunks ``(N, M, H, 3)`` for raw observations ``(N, 24)``."""
-        with torch.inference_mode():
-            z = self._integrate(torch.as_tensor(np.asarray(obs), dtype=torch.float32).reshape(-1, self._obs1.shape[1]))
-        return (z.numpy() * self._inv_gamma).reshape(z.shape[0], self.M, self._H, 3)
+        obs = np.asarray(obs, dtype=np.float32).reshape(-1, self._obs1.shape[1])
+        if self._ort is not None:
+            z = self._ort.run(None, {"obs": obs})[0]
+        else:
+            with torch.inference_mode():
+                z = self._integrate(torch.from_numpy(obs)).numpy()
+        return (z * self._inv_gamma).reshape(z.shape[0], self.M, self._H, 3)
 
     def _single(self, obs) -> np.ndarray:
         """Scaled endpoints ``(M, 60)`` for one raw observation (the network part of a decision)."""
         self._obs1_np[0] = obs
         if self._ort is not None:
-            return self._ort.run(None, {"obs": self._obs1_np})[0]
+            return self._ort.run(None, {"obs": self._obs1_np})[0][0]
         prev = torch.get_num_threads()
         if self.threads and prev != self.threads:   # tiny matrices: extra threads only add waiting
             torch.set_num_threads(self.threads)
@@ -186,44 +200,6 @@ class PierFlowController(Controller):
                 f"executes E={self.E}, selector {'on' if self.use_selector else 'off'}, {self.backend} backend>")
 
 
-def _onnx_session(ctrl: PierFlowController):
-    """An ONNX Runtime session of the single-query, one-step network ``obs (1, 24) -> z_1 (M, 60)``.
-
-    The graph is the folded network of ``PierFlowController``: ``pre = S W_S'^T + (W_z z_0 + c(0))``,
-    three SiLU layers, ``z_1 = z_0 + v``.  ``None`` when onnxruntime / onnx are not installed.
-    """
-    try:
-        import onnxruntime as ort
-        from onnx import TensorProto, helper, numpy_helper
-    except ImportError:
-        return None
-    inits = [numpy_helper.from_array(ctrl._WsT.numpy(), "WsT"),
-             numpy_helper.from_array(ctrl._bank_pre.numpy(), "bank_pre"),
-             numpy_helper.from_array(ctrl.bank_np, "bank")]
-    nodes = [helper.make_node("MatMul", ["obs", "WsT"], ["s"]),
-             helper.make_node("Add", ["s", "bank_pre"], ["pre"]),
-             helper.make_node("Sigmoid", ["pre"], ["g0"]), helper.make_node("Mul", ["pre", "g0"], ["h0"])]
-    h = "h0"
-    for i, (W, b) in enumerate(ctrl._rest):
-        inits += [numpy_helper.from_array(W.numpy().T.copy(), f"W{i}"), numpy_helper.from_array(b.numpy(), f"b{i}")]
-        nodes.append(helper.make_node("Gemm", [h, f"W{i}", f"b{i}"], [f"y{i}"]))
-        if i < len(ctrl._rest) - 1:
-            nodes += [helper.make_node("Sigmoid", [f"y{i}"], [f"g{i + 1}"]),
-                      helper.make_node("Mul", [f"y{i}", f"g{i + 1}"], [f"h{i + 1}"])]
-            h = f"h{i + 1}"
-    nodes.append(helper.make_node("Add", [f"y{len(ctrl._rest) - 1}", "bank"], ["z1"]))
-    M, D = ctrl.bank_np.shape
-    graph = helper.make_graph(nodes, "pierflow_decision",
-                              [helper.make_tensor_value_info("obs", TensorProto.FLOAT, [1, ctrl._obs1.shape[1]])],
-                              [helper.make_tensor_value_info("z1", TensorProto.FLOAT, [M, D])], inits)
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = 1
-    opts.inter_op_num_threads = 1
-    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    return ort.InferenceSession(model.SerializeToString(), opts, providers=["CPUExecutionProvider"])
-
-
 def load_policy(checkpoint=None, kind: str = "pierflow") -> tuple[FlowPolicy, dict]:
     """The FlowPolicy of a checkpoint (default: the reference one of ``kind`` in ``data/checkpoints``)."""
     path = CHECKPOINTS[kind] if checkpoint is None else checkpoint
@@ -243,13 +219,20 @@ def make_controller(checkpoint=None, M: int = M_DEFAULT, k: int = 1, E: int = E_
     """``load_controller("pierflow")``: the shipped reference policy (or ``checkpoint``).
 
     Keywords: ``M``, ``k``, ``E``, ``latent_seed``, ``use_selector``, ``backend`` (default ``"auto"``:
-    ONNX Runtime for single queries when installed, else torch), ``name``.
+    ``DEFAULT_BACKEND`` when onnxruntime is installed, else torch; see the module docstring), ``name``.
     """
     model, cfg = load_policy(checkpoint, "pierflow")
     kw.setdefault("backend", "auto")
     ctrl = PierFlowController(model, M=M, k=k, E=E, latent_seed=latent_seed, use_selector=use_selector, **kw)
     ctrl.checkpoint_config = cfg
     return ctrl
+
+
+def make_fp32(checkpoint=None, **kw) -> PierFlowController:
+    """``load_controller("pierflow-fp32")``: the reference policy on the float32 torch backend (the side-by-side twin)."""
+    kw.setdefault("name", "pierflow-fp32")
+    kw["backend"] = "torch"
+    return make_controller(checkpoint, **kw)
 
 
 def make_action_only(checkpoint=None, M: int = M_DEFAULT, k: int = 1, E: int = E_DEFAULT, latent_seed: int = 0,

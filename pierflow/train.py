@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .config import DATA_DIR, GAMMA_SCALE, quick_or
+from .config import DATA_DIR, quick_or
 from .errors import PierflowError
 from .io import atomic_path, atomic_write_json
 from .networks import MODEL_KINDS, build_model, checkpoint_paths, count_parameters, save_checkpoint
@@ -373,7 +373,6 @@ def _extra(kind, source, dhash, done, epochs, best_epoch, history, wall, batch_s
     return {"dataset": {"source": source, "sha256": dhash, "n_train": n_train, "n_val": n_val,
                         "split": {"by": "episode", "val_frac": VAL_FRAC, "seed": SPLIT_SEED}},
             "normalization": {"source": "training split", "n": n_train},
-            "gamma_scale": GAMMA_SCALE,
             "training": {"kind": kind, "epochs_done": done, "epochs_planned": epochs,
                          "best_epoch": best_epoch, "batch_size": batch_size, "lr": lr,
                          "lr_schedule": f"cosine to {LR_FLOOR:g} x lr", "optimizer": "Adam",

@@ -4,6 +4,9 @@ Every function takes an optional ``ax`` (or builds its own figure) and returns i
 """
 from __future__ import annotations
 
+import base64
+import io
+
 import numpy as np
 
 from .config import DT, R_ROB, SELECT_MARGIN, E, H
@@ -231,11 +234,16 @@ def obstacle_explorer(controller, view_fn, obstacle: int = 0, x_range=(-1.0, 4.0
     def update(x, y):
         view = view_fn(x, y)
         plan = controller.plan(view)
-        with out:
-            out.clear_output(wait=True)
-            fig, ax = plt.subplots(figsize=(5.5, 5.0))
-            draw_candidates(view, plan, ax)
-            plt.show()
+        fig, ax = plt.subplots(figsize=(5.5, 5.0))
+        draw_candidates(view, plan, ax)
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=80, bbox_inches="tight")
+        plt.close(fig)
+        # Set the widget's outputs directly instead of capturing with `with out:`: under nbclient
+        # (the notebook tests) a capture in a later cell stalled until the cell timeout.
+        out.outputs = ({"output_type": "display_data", "metadata": {},
+                        "data": {"image/png": base64.b64encode(buf.getvalue()).decode("ascii"),
+                                 "text/plain": "<candidates figure>"}},)
         return plan
 
     def on_change(_):
@@ -243,4 +251,5 @@ def obstacle_explorer(controller, view_fn, obstacle: int = 0, x_range=(-1.0, 4.0
 
     sx.observe(on_change, names="value")
     sy.observe(on_change, names="value")
+    update(sx.value, sy.value)                      # the widget opens with the current scene drawn
     return widgets.VBox([widgets.HBox([sx, sy]), out]), update

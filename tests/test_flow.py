@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 import torch
 
-from pierflow import load_controller
+from pierflow import load_controller, ort_backend
 from pierflow.config import DT, GAMMA_SCALE, LAMBDA_PHYS, H
 from pierflow.controller import View
 from pierflow.flow import FlowPolicy, flow_losses, latent_bank
 from pierflow.networks import CheckpointError, count_parameters, load_checkpoint, save_checkpoint
-from pierflow.policy import PierFlowController, make_controller
+from pierflow.policy import DEFAULT_BACKEND, PierFlowController, make_controller
 from pierflow.scenarios import sample
 from pierflow.selector import W_LIMIT, W_OBS, feasibility_cost, feasibility_cost_single, select
 from pierflow.sim import BatchSim, run_batch, run_episode
@@ -298,21 +298,26 @@ def test_reference_policy_loads_in_one_call():
 
 
 
-def test_onnx_backend_matches_torch_when_installed():
+def test_onnx_backends_match_torch():
+    """fp32 ONNX equals torch (single, batched, k > 1); int8 stays within a small, stated error."""
     m = _model()
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="backend must be one of"):
         PierFlowController(m, backend="tensorflow")
-    auto = PierFlowController(m, M=3, backend="auto")
-    assert auto.backend in ("torch", "onnx")
-    try:
-        import onnx  # noqa: F401
-        import onnxruntime  # noqa: F401
-    except ImportError:
-        assert auto.backend == "torch"
+    if not ort_backend.available():
+        assert PierFlowController(m, M=3, backend="auto").backend == "torch"
         with pytest.raises(ImportError):
             PierFlowController(m, backend="onnx")
         return
+    assert PierFlowController(m, M=3, backend="auto").backend == DEFAULT_BACKEND
     view = BatchSim([sample(1, "eval")]).view([0]).item(0)
-    onnx_c, torch_c = PierFlowController(m, M=3, backend="onnx"), PierFlowController(m, M=3, backend="torch")
-    assert np.allclose(onnx_c.plan(view).info["candidates"], torch_c.plan(view).info["candidates"], atol=1e-5)
-    assert PierFlowController(m, M=3, k=2, backend="auto").backend == "torch"   # ONNX path is k = 1 only
+    obs = np.random.default_rng(0).standard_normal((4, 24)).astype(np.float32)
+    for k in (1, 3):
+        ref = PierFlowController(m, M=3, k=k, backend="torch")
+        fp = PierFlowController(m, M=3, k=k, backend="onnx")
+        assert fp.backend == "onnx"
+        assert np.allclose(fp.plan(view).info["candidates"], ref.plan(view).info["candidates"], atol=1e-5)
+        assert np.allclose(fp.candidates(obs), ref.candidates(obs), atol=1e-5)
+    ref, q = PierFlowController(m, M=3, backend="torch"), PierFlowController(m, M=3, backend="onnx-int8")
+    err = np.abs(q.candidates(obs) - ref.candidates(obs))
+    assert 0 < err.max() < 0.05, err.max()        # int8 is not float32, but close (chassis limits are 1)
+    assert np.allclose(q.plan(view).info["candidates"], q.candidates(view.obs[None])[0], atol=1e-6)
