@@ -36,7 +36,8 @@ PROFILES = {
     "quick": {"rollouts": 30, "collect_seed": 0, "epochs": 3, "batch_size": 256, "lr": 3e-4, "train_seed": 0,
               "controllers": list(CONTROLLERS), "episodes": 20, "eval_seed": 0, "latency_queries": 20,
               "ablate_episodes": 20, "steps": [1, 5, 10, 15, 20], "candidates": [1, 2, 4, 8], "workers": 2},
-    "full": {"rollouts": 2000, "collect_seed": 0, "epochs": 20, "batch_size": 256, "lr": 3e-4, "train_seed": 0,
+    # the reference recipe in one run (the shipped checkpoints: 53 epochs in three warm-restarted runs, data/README.md)
+    "full": {"rollouts": 2000, "collect_seed": 0, "epochs": 50, "batch_size": 512, "lr": 1e-3, "train_seed": 0,
              "controllers": list(CONTROLLERS), "episodes": 2000, "eval_seed": 0, "latency_queries": 200,
              "ablate_episodes": 2000, "steps": [1, 5, 10, 15, 20], "candidates": [1, 2, 4, 8], "workers": 2},
 }

@@ -16,6 +16,7 @@ class CountingGoal(GoToGoal):
     def __init__(self, learned=False):
         super().__init__()
         self.learned = learned
+        self.backend = "counting-backend"      # recorded in the latency block
         self.plans = self.forwards = 0
         self.execute_steps = 2
 
@@ -57,6 +58,8 @@ def test_cli_writes_the_latency_document(monkeypatch, tmp_path):
         assert set(block["latency_ms"]) >= {"mean", "p50", "p95", "max"}
         assert block["queries"] == 25 and block["threads"] == 1
         assert block["latency_ms"]["p50"] <= block["latency_ms"]["p95"] <= block["latency_ms"]["max"]
+    assert "backend" not in doc["controllers"]["goal"]          # recorded only where there is one
+    assert doc["controllers"]["counting"]["backend"] == "counting-backend"
     assert cli.main(["latency", "--controllers", "bogus", "--queries", "5", "--out", str(out)]) == 2
 
 
