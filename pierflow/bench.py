@@ -287,6 +287,8 @@ def run(names, scenarios, source: dict, workers: int = 2, latency_queries: int |
             summary["latency_ms"] = block["latency_ms"]
             summary["network_ms"] = block["network_ms"]
             summary["latency_threads"] = block["threads"]
+            if block.get("backend"):
+                summary["backend"] = block["backend"]
         else:
             summary["latency_ms"] = summary["network_ms"] = None
         summary["code_sha256"] = code
