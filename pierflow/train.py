@@ -232,7 +232,10 @@ def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_siz
         prev_tr = init_cfg.get("training", {})
         previous = {"checkpoint": str(init_from), "epochs": prev_tr.get("epochs_total", prev_tr.get("epochs_done")),
                     "wall_s": prev_tr.get("wall_s_total", prev_tr.get("wall_s")), "command": prev_tr.get("command"),
-                    "history": prev_tr.get("history")}
+                    "history": chained_history(prev_tr),
+                    "runs": list(prev_tr.get("previous_runs") or []) + [
+                        {"command": prev_tr.get("command"), "epochs": prev_tr.get("epochs_done"),
+                         "wall_s": prev_tr.get("wall_s")}]}
         log(f"starting from {init_from} ({previous['epochs']} epochs trained before)")
     model.to(dev).train()
     tr_obs = torch.as_tensor(obs_all[train_idx], device=dev)
@@ -355,13 +358,27 @@ def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_siz
     return summary
 
 
+def chained_history(tr: dict) -> list[dict]:
+    """Every epoch of a checkpoint's training, earlier warm-started runs first, numbered 1, 2, ...
+
+    ``tr`` is a checkpoint's ``cfg["training"]``: its ``previous_history`` (the runs before,
+    already chained) followed by its own ``history``.
+    """
+    hist = [dict(h) for h in tr.get("previous_history") or []]
+    start = len(hist)
+    hist += [{"epoch": start + i + 1, "train_total": h["train_total"], "val_total": h["val_total"]}
+             for i, h in enumerate(tr.get("history") or [])]
+    return hist
+
+
 def _add_previous(cfg: dict, previous: dict | None) -> None:
-    """Record a warm start (``init_from``) in a checkpoint config: totals over both runs."""
+    """Record a warm start (``init_from``) in a checkpoint config: totals and history over all runs."""
     if not previous:
         return
     tr = cfg["training"]
     tr["init_from"] = {k: previous[k] for k in ("checkpoint", "epochs", "wall_s", "command")}
     tr["previous_history"] = previous["history"]
+    tr["previous_runs"] = previous["runs"]
     tr["epochs_total"] = (previous["epochs"] or 0) + tr["epochs_done"]
     tr["wall_s_total"] = round((previous["wall_s"] or 0) + tr["wall_s"], 2)
 

@@ -91,11 +91,22 @@ def loss_curves(summaries, ax=None, term: str = "total", steps: bool = True, log
 
 
 def reference_curves(cfg: dict, ax=None, label="reference"):
-    """Per-epoch train / validation totals stored in a checkpoint's JSON (``cfg["training"]``)."""
+    """Per-epoch train / validation totals stored in a checkpoint's JSON (``cfg["training"]``).
+
+    Warm-started runs (``--init-from``) are drawn as one curve over all their epochs, with a
+    dotted line where each later run started.
+    """
+    from .train import chained_history
     ax = _ax(ax, equal=False)
-    hist = cfg["training"]["history"]
+    tr = cfg["training"]
+    hist = chained_history(tr)
     ax.plot([h["epoch"] for h in hist], [h["train_total"] for h in hist], "-", label=f"{label}: train")
-    ax.plot([h["epoch"] for h in hist], [h["val_total"] for h in hist], "o-", label=f"{label}: validation")
+    ax.plot([h["epoch"] for h in hist], [h["val_total"] for h in hist], "o-", ms=3, label=f"{label}: validation")
+    starts = [0]
+    for run in tr.get("previous_runs") or []:
+        starts.append(starts[-1] + (run.get("epochs") or 0))
+    for e in starts[1:]:
+        ax.axvline(e + 0.5, color="0.6", ls=":", lw=1)
     ax.set_xlabel("epoch")
     ax.set_ylabel("L_total")
     ax.set_yscale("log")

@@ -9,7 +9,7 @@ from pierflow import dataset
 from pierflow.cli import main
 from pierflow.config import H
 from pierflow.networks import load_checkpoint
-from pierflow.train import TrainError, resolve_device, resume_paths, train
+from pierflow.train import TrainError, chained_history, resolve_device, resume_paths, train
 
 
 def _toy(path, episodes=12, length=40, seed=0):
@@ -139,6 +139,14 @@ def test_init_from_warm_restart_records_totals(toy, tmp_path):
               init_from=tmp_path / "w1")
     _, cfg = load_checkpoint(tmp_path / "w2")
     assert cfg["training"]["epochs_total"] == 2 and cfg["training"]["init_from"]["epochs"] == 1
+    # a third run keeps the whole chain: every earlier epoch, numbered on, and every command
+    train("pierflow", toy, tmp_path / "w4", epochs=1, batch_size=128, log=None, progress=False,
+          init_from=tmp_path / "w2")
+    _, cfg4 = load_checkpoint(tmp_path / "w4")
+    tr4 = cfg4["training"]
+    assert [h["epoch"] for h in tr4["previous_history"]] == [1, 2] and tr4["epochs_total"] == 3
+    assert [h["epoch"] for h in chained_history(tr4)] == [1, 2, 3]
+    assert len(tr4["previous_runs"]) == 2
     assert s["history"][0]["train"]["total"] < 1e3
     with pytest.raises(Exception, match="expected 'pierflow'|holds"):
         train("bc", toy, tmp_path / "w3", epochs=1, log=None, progress=False, init_from=tmp_path / "w1")
