@@ -95,7 +95,9 @@ def plot_success_vs_latency(doc, ax=None, paper: bool = True):
         col = COLORS.get(name, "k")
         ax.errorbar([x], [y], yerr=[[y - lo], [hi - y]], xerr=xerr, fmt="o", color=col, ms=8,
                     capsize=3, label=label(name))
-        ax.annotate(label(name), (x, y), textcoords="offset points", xytext=(6, 6), fontsize=9)
+        # points near 100 % would overprint each other's labels: some go below
+        offset = {"cbf": (-28, 8), "pierflow": (6, -14), "bc": (6, -14), "ddim": (6, -14)}.get(name, (6, 8))
+        ax.annotate(label(name), (x, y), textcoords="offset points", xytext=offset, fontsize=9)
         if paper and name in PAPER_TABLE2:
             ps, *_, pl, _ = PAPER_TABLE2[name]
             ax.plot([pl], [ps], marker="x", color=col, ms=7, alpha=0.6)
