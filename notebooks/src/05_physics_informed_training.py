@@ -97,7 +97,9 @@ try:
     cfg = policy.checkpoint_config
     tr = cfg["training"]
     print(policy)
-    print(f"trained {tr['epochs_done']} epochs ({tr['wall_s'] / 60:.0f} min on {tr['device']}), best epoch "
+    runs = len(tr.get("previous_runs") or []) + 1          # warm restarts (--init-from) before the last run
+    print(f"trained {tr.get('epochs_total', tr['epochs_done'])} epochs in {runs} run(s) "
+          f"({tr.get('wall_s_total', tr['wall_s']) / 60:.0f} min on {tr['device']}); best epoch of the last run "
           f"{tr['best_epoch']}; best val: " + ", ".join(f"{k} {v:.4g}" for k, v in tr["best_val"].items()))
     vl.reference_curves(cfg, label="pierflow (full dataset)")
 except CheckpointError as exc:
