@@ -104,12 +104,12 @@ class PierFlowController(Controller):
         self._obs1 = torch.zeros(1, a["obs_dim"])       # preallocated single-query input
         self._obs1_np = self._obs1.numpy()              # shares memory with _obs1
         self._ort = None
-        want = self.requested_backend
+        want, have_ort = self.requested_backend, ort_backend.available()
         if want == "auto":
-            want = DEFAULT_BACKEND if ort_backend.available() else "torch"
+            want = DEFAULT_BACKEND if have_ort else "torch"
+        elif want != "torch" and not have_ort:
+            raise ImportError(f"backend={want!r} needs the onnxruntime and onnx packages")
         if want != "torch":
-            if not ort_backend.available():
-                raise ImportError(f"backend={want!r} needs the onnxruntime and onnx packages")
             graph = ort_backend.decision_graph(self._WsT.numpy(), self._bank_pre.numpy(), self.bank_np,
                                                self._WzT.numpy(), self._c.numpy(),
                                                [(W.numpy(), b.numpy()) for W, b in self._rest], self.k)
