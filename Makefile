@@ -1,11 +1,12 @@
-# pierflow: `make reproduce` (the main job), `make test` (what CI runs), `make lab` (the book).
+# pierflow: `make reproduce` (the main job), `make test` (what CI runs), `make lab` (the book),
+# `make book` (the book as a static site), `make notebooks` (notebooks/*.ipynb from notebooks/src/*.py).
 # Each target creates .venv from environment.txt on first use.
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv test test-package test-notebooks reproduce reproduce-full lab clean-notebooks lint
+.PHONY: venv test test-package test-notebooks reproduce reproduce-full lab notebooks clean-notebooks book test-book lint
 
 venv: $(STAMP)
 
@@ -35,8 +36,33 @@ reproduce-full: $(STAMP)
 lab: $(STAMP)
 	$(VENV)/bin/jupyter lab notebooks
 
+# the chapters are edited as percent scripts in notebooks/src/; this writes notebooks/*.ipynb from them
+# (jupytext; no outputs, kernelspec python3, content-derived cell ids: the same sources give the same files)
+notebooks: $(STAMP)
+	$(PY) notebooks/build.py
+
 clean-notebooks: $(STAMP)
 	$(VENV)/bin/jupyter nbconvert --clear-output --inplace notebooks/*.ipynb
 
+# the book as a static site: every chapter executed (quick mode) by myst-nb, rendered by sphinx-book-theme
+# into book/_build/html; an error in any cell fails the build.  Offline: MathJax comes from a pinned wheel
+# (book/conf.py), the ipywidgets manager from its pinned npm tarball (no CDN at build or view time).
+BOOK          := book/_build
+HTML_MANAGER  := @jupyter-widgets/html-manager@1.0.15
+WIDGETS_JS    := $(BOOK)/vendor/widgets/embed.js
+
+$(WIDGETS_JS):
+	rm -rf $(BOOK)/vendor/npm && mkdir -p $(BOOK)/vendor/npm
+	cd $(BOOK)/vendor/npm && npm pack --silent $(HTML_MANAGER) >/dev/null && tar xzf *.tgz
+	rm -rf $(@D) && mv $(BOOK)/vendor/npm/package/dist $(@D) && rm -rf $(BOOK)/vendor/npm
+
+book: $(STAMP) $(WIDGETS_JS)
+	PIERFLOW_QUICK=1 MPLBACKEND=Agg $(VENV)/bin/sphinx-build -b html -j 2 -q book $(BOOK)/html
+	@echo "book: open $(BOOK)/html/index.html"
+
+# builds the book, then opens every page in headless Chromium (screenshots in book/_build/screenshots/)
+test-book: book
+	PIERFLOW_REQUIRE_BOOK=1 $(PY) -m pytest -q tests/test_book.py
+
 lint: $(STAMP)
-	$(VENV)/bin/ruff check pierflow tests
+	$(VENV)/bin/ruff check pierflow tests notebooks/src notebooks/build.py

@@ -22,6 +22,7 @@ import time
 
 from . import bench
 from . import latency as lat
+from . import protocol as protocols
 from .config import M as M_REF
 from .config import quick_or
 from .errors import PierflowError
@@ -51,18 +52,21 @@ def variants(groups=GROUPS, steps=STEPS, candidates=CANDIDATES):
 
 def run(scenarios, source: dict, groups=GROUPS, steps=STEPS, candidates=CANDIDATES,
         checkpoints: dict | None = None, latency_queries: int | None = None, batch_size: int | None = None,
-        threads: int | None = 1, progress: bool = True, log=print) -> dict:
+        threads: int | None = 1, progress: bool = True, log=print, protocol=None) -> dict:
     """Run the ablations on ``scenarios``; returns the ``ablations.json`` document.
 
     ``checkpoints`` maps ``"pierflow"`` / ``"pierflow-action-only"`` to checkpoint paths
-    (default: the reference ones in ``data/checkpoints``).
+    (default: the reference ones in ``data/checkpoints``).  Episodes are scored under
+    ``protocol`` (default ``paper``).
     """
+    proto = protocols.get(protocol)
+    scenarios = proto.apply(scenarios)
     checkpoints = checkpoints or {}
     latency_queries = quick_or(200, 30) if latency_queries is None else latency_queries
     plan = variants(groups, steps, candidates)
     doc = {"version": 1, "machine": machine_info(), "scenarios": dict(source),
            "reference": dict(REFERENCE, E=2),
-           "protocol": {"latency": lat.protocol(latency_queries, lat.WARMUP_MIN, 0, 1),
+           "protocol": {**proto.to_dict(), "latency": lat.protocol(latency_queries, lat.WARMUP_MIN, 0, 1),
                         "evaluation": "lockstep (sim.run_batch), same scenarios for every variant"}}
     cache: dict = {}
     t_all = time.perf_counter()
@@ -75,7 +79,8 @@ def run(scenarios, source: dict, groups=GROUPS, steps=STEPS, candidates=CANDIDAT
             key = json.dumps([name, kw], sort_keys=True)
             if key not in cache:
                 eps, info = bench.evaluate(name, scenarios, controller_kwargs=kw, mode="lockstep",
-                                           batch_size=batch_size, progress=progress, threads=threads)
+                                           batch_size=batch_size, progress=progress, threads=threads,
+                                           protocol=proto)
                 summary = bench.summarize(eps)
                 summary.update(info)
                 if latency_queries:
@@ -140,6 +145,7 @@ def add_cli(sub) -> None:
     p.add_argument("--md", help="also write markdown tables here")
     p.add_argument("--figure", help="also write the ablation figure here (.png)")
     p.add_argument("--no-progress", action="store_true")
+    protocols.add_argument(p)
     p.set_defaults(func=_cli)
 
 
@@ -156,7 +162,7 @@ def _cli(args) -> int:
     doc = run(scen, source, groups=groups, steps=_ints(args.steps), candidates=_ints(args.candidates),
               checkpoints={k: v["checkpoint"] for k, v in ckpt.items()},
               latency_queries=args.latency_queries, batch_size=args.batch_size, threads=args.threads or None,
-              progress=not args.no_progress)
+              progress=not args.no_progress, protocol=args.protocol)
     write_outputs(doc, args.out, args.md, args.figure)
     return 0
 

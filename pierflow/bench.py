@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from . import latency as lat
+from . import protocol as protocols
 from .config import DATA_DIR, quick_or
 from .controller import parse_names
 from .errors import PierflowError
@@ -129,16 +130,17 @@ def rerun(rows, name: str, controller_kwargs: dict | None = None):
 _WORKER = {}
 
 
-def _worker_init(name, kwargs, threads):
+def _worker_init(name, kwargs, threads, protocol):
     if "torch" in sys.modules:      # forked from a parent that uses torch: one thread each
         lat.set_threads(threads)
     _WORKER["controller"] = lat.load(name, **kwargs)
     _WORKER["name"] = name
+    _WORKER["protocol"] = protocol
 
 
 def _worker_episode(scenario):
     ctrl = _WORKER["controller"]
-    res = run_episode(scenario, ctrl)
+    res = run_episode(scenario, ctrl, protocol=_WORKER["protocol"])
     return res.row(_WORKER["name"]), res.latency_ms
 
 
@@ -151,7 +153,7 @@ def _progress_bar(total, desc, enabled):
 
 def evaluate(name: str, scenarios, workers: int = 2, controller_kwargs: dict | None = None,
              mode: str = "auto", batch_size: int | None = None, progress: bool = True,
-             threads: int | None = 1) -> tuple[list, dict]:
+             threads: int | None = 1, protocol=None) -> tuple[list, dict]:
     """Run controller ``name`` on every scenario; returns ``(rows, info)``.
 
     ``rows`` are the per-episode rows of the results JSON, in scenario order.  ``mode``:
@@ -160,18 +162,20 @@ def evaluate(name: str, scenarios, workers: int = 2, controller_kwargs: dict | N
     ``info`` says how it ran (mode, workers, wall time, and for episode-wise runs the
     closed-loop per-plan latency measured inside the run).  ``threads`` fixes the torch
     thread count for the run (default 1: on a shared machine more threads than free cores
-    slow batched inference down several-fold); ``None`` leaves it.
+    slow batched inference down several-fold); ``None`` leaves it.  ``protocol`` scores the
+    episodes (goal tolerance, robot radius); the scenarios carry its time limit already.
     """
     kwargs = dict(controller_kwargs or {})
     before = lat.set_threads(None)
     lat.set_threads(threads)
     try:
-        return _evaluate(name, scenarios, workers, kwargs, mode, batch_size, progress, threads)
+        return _evaluate(name, scenarios, workers, kwargs, mode, batch_size, progress,
+                         protocols.get(protocol))
     finally:
         lat.set_threads(before)
 
 
-def _evaluate(name, scenarios, workers, kwargs, mode, batch_size, progress, threads):
+def _evaluate(name, scenarios, workers, kwargs, mode, batch_size, progress, protocol):
     t0 = time.perf_counter()
     if mode == "auto":
         probe = lat.load(name, **kwargs)
@@ -187,14 +191,14 @@ def _evaluate(name, scenarios, workers, kwargs, mode, batch_size, progress, thre
         size = batch_size or len(scenarios)
         for i in range(0, len(scenarios), size):
             part = scenarios[i:i + size]
-            res = run_batch(part, ctrl, progress=(bar.update if bar else None))
+            res = run_batch(part, ctrl, progress=(bar.update if bar else None), protocol=protocol)
             rows += [r.row(name) for r in res]
         info["batch_size"] = size
     elif mode == "sequential" or (mode == "parallel" and workers <= 1):
         ctrl = probe or lat.load(name, **kwargs)
         rows = []
         for s in scenarios:
-            r = run_episode(s, ctrl)
+            r = run_episode(s, ctrl, protocol=protocol)
             rows.append(r.row(name))
             plan_ms += r.latency_ms
             if bar:
@@ -204,7 +208,7 @@ def _evaluate(name, scenarios, workers, kwargs, mode, batch_size, progress, thre
         del probe
         ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
         rows = []
-        with ctx.Pool(workers, initializer=_worker_init, initargs=(name, kwargs, 1)) as pool:
+        with ctx.Pool(workers, initializer=_worker_init, initargs=(name, kwargs, 1, protocol)) as pool:
             for row, ms in pool.imap(_worker_episode, scenarios, chunksize=1):
                 rows.append(row)
                 plan_ms += ms
@@ -240,6 +244,8 @@ def summarize(rows) -> dict:
     frozen = sum(bool(r.get("frozen")) for r in rows)
     out["frozen"] = frozen
     out["frozen_rate"] = round(frozen / n, 6) if n else None
+    out["slow_timeout"] = out["timeout"] - frozen          # escorted or slow, still moving
+    out["slow_timeout_rate"] = round(out["slow_timeout"] / n, 6) if n else None
     clear = np.array([r["min_clearance_m"] for r in rows if r["min_clearance_m"] is not None], float)
     out["min_clearance_m"] = round(float(clear.mean()), 4) if clear.size else None
     out["min_clearance_worst_m"] = round(float(clear.min()), 4) if clear.size else None
@@ -254,26 +260,32 @@ def summarize(rows) -> dict:
 # ----------------------------------------------------------------------------------------
 def run(names, scenarios, source: dict, workers: int = 2, latency_queries: int | None = None,
         controller_kwargs: dict | None = None, mode: str = "auto", batch_size: int | None = None,
-        latency_threads: int = 1, threads: int | None = 1, progress: bool = True, log=print) -> dict:
+        latency_threads: int = 1, threads: int | None = 1, progress: bool = True, log=print,
+        protocol=None) -> dict:
     """Benchmark controllers ``names`` on ``scenarios``; returns the results document (DESIGN.md).
 
     ``latency_queries`` (default 200, 40 in quick mode; 0 skips) single-query decisions per
-    controller are timed by the latency protocol after its episodes.
+    controller are timed by the latency protocol after its episodes.  Every scenario is scored
+    under ``protocol`` (default ``paper``: its time limit replaces the scenario's own), and the
+    CBF gets the protocol's margin unless its keywords say otherwise.
     """
+    proto = protocols.get(protocol)
+    scenarios = proto.apply(scenarios)
     controller_kwargs = controller_kwargs or {}
     latency_queries = quick_or(200, 40) if latency_queries is None else latency_queries
     doc = {"version": RESULTS_VERSION, "machine": machine_info(), "scenarios": dict(source),
-           "protocol": {"outcomes": list(OUTCOMES), "rates": "fractions, 95 % Wilson intervals",
+           "protocol": {**proto.to_dict(),
+                        "outcomes": list(OUTCOMES), "rates": "fractions, 95 % Wilson intervals",
                         "min_clearance_m": "mean over episodes of the episode's minimum surface distance",
                         "latency": lat.protocol(latency_queries, lat.WARMUP_MIN, 0, latency_threads),
                         "evaluation": {"learned": "lockstep (sim.run_batch)",
                                        "other": f"sim.run_episode in {workers} processes"}},
            "controllers": {}, "episodes": []}
     for name in names:
-        kwargs = controller_kwargs.get(name, {})
+        kwargs = protocol_kwargs(name, controller_kwargs.get(name, {}), proto)
         code = code_digest(name)          # before the run: the code that is about to be used
         rows, info = evaluate(name, scenarios, workers=workers, controller_kwargs=kwargs, mode=mode,
-                              batch_size=batch_size, progress=progress, threads=threads)
+                              batch_size=batch_size, progress=progress, threads=threads, protocol=proto)
         summary = summarize(rows)
         summary.update(info)
         if latency_queries:
@@ -305,6 +317,14 @@ def run(names, scenarios, source: dict, workers: int = 2, latency_queries: int |
                 f"[{summary['episodes']} episodes, {summary['mode']}, {summary['wall_s']:.1f} s]")
     doc["machine"]["torch_threads"] = lat.set_threads(None)
     return doc
+
+
+def protocol_kwargs(name: str, kwargs: dict, protocol) -> dict:
+    """The controller keywords a protocol implies: the CBF's margin (explicit keywords win)."""
+    kwargs = dict(kwargs)
+    if name == "cbf":
+        kwargs.setdefault("margin", protocols.get(protocol).cbf_margin_m)
+    return kwargs
 
 
 def check_results(doc) -> dict:
@@ -463,6 +483,7 @@ def add_cli(sub) -> None:
     p.add_argument("--md", help="also write the markdown table here")
     p.add_argument("--figure", help="also write the success-vs-latency figure here (.png)")
     p.add_argument("--no-progress", action="store_true")
+    protocols.add_argument(p)
     p.set_defaults(func=_cli)
 
     m = sub.add_parser("bench-merge", help="merge benchmark results run on the same scenarios")
@@ -488,7 +509,7 @@ def _cli(args) -> int:
     kwargs = lat.parse_checkpoints(args.checkpoint, names)
     doc = run(names, scen, source, workers=args.workers, latency_queries=args.latency_queries,
               controller_kwargs=kwargs, batch_size=args.batch_size, threads=args.threads or None,
-              progress=not args.no_progress)
+              progress=not args.no_progress, protocol=args.protocol)
     write_outputs(check_results(doc), args.out, args.md, args.figure)
     return 0
 

@@ -52,7 +52,9 @@ import numpy as np
 from .config import D_SAFE, R_ROB, V_MAX, H
 from .controller import Controller, Plan, View
 
-DEFAULTS = dict(k_p=1.5, alpha=2.0, margin=0.5 * D_SAFE, max_constraints=8, rho=1e4, solver="osqp")
+# margin: the MPC's d_safe (the paper protocol's ``cbf_margin_m``); the first reproduction used
+# half of it, kept as ``"cbf-half-margin"`` and as the ``lenient-15s`` protocol's margin
+DEFAULTS = dict(k_p=1.5, alpha=2.0, margin=D_SAFE, max_constraints=8, rho=1e4, solver="osqp")
 
 
 @contextmanager
@@ -255,3 +257,11 @@ def make_controller(**kwargs) -> CBFController:
     """Factory used by ``pierflow.load_controller("cbf")`` (no weights; keywords go to the filter)."""
     kwargs.pop("checkpoint", None)
     return CBFController(**kwargs)
+
+
+def make_half_margin(**kwargs) -> CBFController:
+    """``"cbf-half-margin"``: the first reproduction's CBF (margin d_safe / 2), reported beside ``cbf``."""
+    kwargs["margin"] = 0.5 * D_SAFE
+    ctl = make_controller(**kwargs)
+    ctl.name = "cbf-half-margin"
+    return ctl

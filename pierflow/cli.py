@@ -13,7 +13,8 @@ import sys
 from .errors import PierflowError
 
 # modules that contribute sub-commands, in the order of the book
-CLI_MODULES = ["scenarios", "collect", "train", "latency", "bench", "ablate", "deploy", "reproduce"]
+CLI_MODULES = ["scenarios", "calibrate", "collect", "train", "latency", "bench", "ablate", "deploy", "export",
+               "reproduce"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from . import dataset as dsmod
+from . import protocol as protocols
 from . import scenarios
 from .config import D_SAFE, DT, R_ROB, TAU_V, V_MAX, H, K
 from .errors import PierflowError
@@ -83,7 +84,7 @@ def perturb(state, obstacles, rng) -> tuple[np.ndarray, bool]:
     return new, True
 
 
-def run_expert_episode(scenario, controller, perturb_prob: float = P_PERTURB):
+def run_expert_episode(scenario, controller, perturb_prob: float = P_PERTURB, protocol=None):
     """Drive one episode with the expert; return ``(samples dict, outcome, stats dict)``.
 
     ``samples`` holds ``obs (T, 24)``, ``actions (T, H, 3)``, ``state (T, 6)``.
@@ -91,7 +92,7 @@ def run_expert_episode(scenario, controller, perturb_prob: float = P_PERTURB):
     when the solver failed at some step (such labels are not optimal; the episode is dropped).
     """
     rng = np.random.default_rng([_PERTURB_TAG, int(scenario.seed or 0)])
-    sim = BatchSim([scenario])
+    sim = BatchSim([scenario], protocol=protocol)
     controller.reset(scenario)
     obs, acts, states, solve_ms = [], [], [], []
     n_kick = n_kick_rejected = 0
@@ -152,8 +153,8 @@ def collect_chunk(job: dict) -> dict:
     eps, outcomes, seeds, steps, solve_ms, kicks = [], [], [], [], 0.0, [0, 0]
     for a in range(job["a0"], job["a1"]):
         idx = scenario_index(job["seed"], tuple(job["shard"]), a)
-        sc = scenarios.sample(idx, "train")
-        samples, outcome, st = run_expert_episode(sc, ctl, job["perturb_prob"])
+        sc = scenarios.sample(idx, "train", protocol=job["protocol"])
+        samples, outcome, st = run_expert_episode(sc, ctl, job["perturb_prob"], job["protocol"])
         outcomes.append(outcome)
         seeds.append(int(sc.seed))
         steps.append(st["steps"])
@@ -206,8 +207,12 @@ def parse_shard(text: str | None) -> tuple[int, int]:
 
 def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), solver: str = "fatrop",
             perturb_prob: float = P_PERTURB, chunk: int = CHUNK, progress: bool = True,
-            keep_parts: bool = False, max_chunks: int | None = None, command: str | None = None):
+            keep_parts: bool = False, max_chunks: int | None = None, command: str | None = None,
+            protocol=None):
     """Collect ``rollouts`` kept expert episodes into ``out`` (see the module docstring).
+
+    Episodes run under ``protocol`` (default ``paper``): only those that reach the goal within
+    its time limit without a collision are kept, and ``meta["protocol"]`` records it.
 
     ``max_chunks`` stops after that many chunks have been *run in this call* (used to test
     resuming); the function then returns ``None`` and leaves the parts folder in place.
@@ -222,12 +227,13 @@ def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), s
     if not 0 <= seed < scenarios.SEED_SPAN // SEED_STRIDE:
         raise CollectError(f"--seed must be in 0..{scenarios.SEED_SPAN // SEED_STRIDE - 1}, got {seed}")
     shard = tuple(shard)
+    proto = protocols.get(protocol)
     target = _shard_target(rollouts, shard)
     out = Path(out)
     parts = out.with_name(out.name + ".parts")
     fingerprint = {"format": "pierflow-collect-parts", "version": 1, "seed": seed, "shard": list(shard),
                    "solver": solver, "perturb_prob": perturb_prob, "chunk": chunk,
-                   "constants": _constants(), "expert": _expert_meta(solver)}
+                   "constants": _constants(), "expert": _expert_meta(solver), "protocol": proto.to_dict()}
     parts.mkdir(parents=True, exist_ok=True)
     fp_path = parts / "collection.json"
     if fp_path.exists():
@@ -269,7 +275,8 @@ def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), s
 
     def job(c):
         return {"chunk": c, "a0": c * chunk, "a1": (c + 1) * chunk, "seed": seed, "shard": list(shard),
-                "solver": solver, "perturb_prob": perturb_prob, "path": str(_part_path(parts, c))}
+                "solver": solver, "perturb_prob": perturb_prob, "path": str(_part_path(parts, c)),
+                "protocol": proto.name}
 
     ran = 0
     stop = False
@@ -354,7 +361,7 @@ def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), s
             "solver": solver, "expert": _expert_meta(solver), "perturb": {
                 "prob": perturb_prob, "sigma_pos": SIGMA_POS, "sigma_vel": SIGMA_VEL,
                 "applied": kicks[0], "rejected_unsafe": kicks[1]},
-            "constants": _constants(), "workers": workers, "wall_s": round(wall, 2),
+            "constants": _constants(), "protocol": proto.to_dict(), "workers": workers, "wall_s": round(wall, 2),
             "resumed_chunks": resumed, "command": command or "pierflow.collect.collect",
             "scenario_index": f"{seed} * {SEED_STRIDE} + shard_i * ({SEED_STRIDE} // shard_n) + attempt"}
     full = dsmod.concatenate(pieces, meta=meta)
@@ -418,6 +425,7 @@ def add_cli(sub) -> None:
     p.add_argument("--chunk", type=int, default=CHUNK, help="attempts per resumable part file")
     p.add_argument("--keep-parts", action="store_true", help="keep OUT.parts/ after joining")
     p.add_argument("--no-progress", action="store_true")
+    protocols.add_argument(p)
     p.add_argument("--out", default=str(dsmod.DEFAULT_FULL))
     p.set_defaults(func=_cli_collect)
     m = sub.add_parser("merge", help="join dataset shards written by `collect --shard i/n`")
@@ -431,7 +439,7 @@ def _cli_collect(args) -> int:
     t0 = time.perf_counter()
     ds = collect(args.rollouts, args.out, workers=args.workers, seed=args.seed, shard=parse_shard(args.shard),
                  solver=args.solver, perturb_prob=args.perturb, chunk=args.chunk, progress=not args.no_progress,
-                 keep_parts=args.keep_parts, command=cmd)
+                 keep_parts=args.keep_parts, command=cmd, protocol=args.protocol)
     print(f"wrote {args.out}: {ds.summary()}; {ds.meta['attempts']} attempts in "
           f"{time.perf_counter() - t0:.1f} s with {args.workers} worker(s)")
     return 0

@@ -129,7 +129,9 @@ class GoToGoal(Controller):
 REGISTRY = {
     "goal": "pierflow.controller:GoToGoal",
     "mpc": "pierflow.mpc:make_controller",
+    "mpc-single-start": "pierflow.mpc:make_single_start",
     "cbf": "pierflow.cbf:make_controller",
+    "cbf-half-margin": "pierflow.cbf:make_half_margin",
     "bc": "pierflow.bc:make_controller",
     "ddpm": "pierflow.diffusion:make_ddpm",
     "ddim": "pierflow.diffusion:make_ddim",

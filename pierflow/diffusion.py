@@ -8,11 +8,23 @@ Noise schedule ``squaredcos_cap_v2`` (Nichol & Dhariwal 2021, as in diffusers):
 
     abar(u) = cos^2( (u + 0.008) / 1.008 * pi / 2 ),   beta_i = min(1 - abar((i+1)/T) / abar(i/T), 0.999).
 
-The network predicts the noise: ``eps_theta(x_t, phi(t / T), S_t)`` on the shared backbone
-(``ConditionalMLP``, input ``[x_t (60), phi (64), S_t (24)]``; the integer step is divided by
-``T`` so that the Fourier features see the same ``[0, 1)`` range as the flow time).  Loss:
+The network ``f_theta(x_t, phi(t / T), S_t)`` runs on the shared backbone (``ConditionalMLP``,
+input ``[x_t (60), phi (64), S_t (24)]``; the integer step is divided by ``T`` so that the
+Fourier features see the same ``[0, 1)`` range as the flow time).  What it predicts is the
+``prediction_type`` (diffusers' names):
 
-    L = E_{t ~ U{0..T-1}, eps ~ N(0, I)} || eps - eps_theta(sqrt(abar_t) x_0 + sqrt(1 - abar_t) eps, t, S_t) ||^2.
+    "sample" (the default):  L = E_{t, eps} || x_0 - f_theta(x_t, t, S_t) ||^2          (x0-prediction)
+    "epsilon":               L = E_{t, eps} || eps - f_theta(x_t, t, S_t) ||^2          (Ho et al.)
+
+with ``x_t = sqrt(abar_t) x_0 + sqrt(1 - abar_t) eps``, ``t ~ U{0..T-1}``.  The two targets are
+the same information (``x_0 = (x_t - sqrt(1 - abar_t) eps) / sqrt(abar_t)``) but weight the steps
+very differently: an epsilon error ``e`` is an x_0 error ``e sqrt((1 - abar_t) / abar_t)``, so the
+epsilon loss is the x_0 loss weighted by the signal-to-noise ratio ``abar_t / (1 - abar_t)``
+(about 1600 at t = 0, 0.06 at t = 84).  It is dominated by the low-noise steps that ``x_t``
+alone solves, and the network learns to ignore the obstacles; the high-noise steps where the
+avoidance is decided (DDIM's first step is t = 84) get almost no weight.  Chapter 07 measures
+this: with the same backbone, data and budget, epsilon-prediction closes the loop far worse
+than x0-prediction.  Sampling converts one prediction into the other where a step needs it.
 
 Sampling follows the conventions of diffusers' ``DDPMScheduler`` / ``DDIMScheduler`` (checked
 against them in ``tests/test_bc_diffusion.py``): timestep spacing ``"leading"`` (DDPM uses all
@@ -21,7 +33,8 @@ against them in ``tests/test_bc_diffusion.py``): timestep spacing ``"leading"`` 
 the predicted ``x_0`` clipped to ``[-clip, clip]`` with ``clip = s * V_MAX`` (diffusers'
 ``clip_sample_range``; the chassis limits in the diffusion space).
 
-    x0_hat   = (x_t - sqrt(1 - abar_t) eps_hat) / sqrt(abar_t),      clipped
+    x0_hat   = (x_t - sqrt(1 - abar_t) eps_hat) / sqrt(abar_t)     ("epsilon"), or the output ("sample"),
+               clipped; eps_hat = (x_t - sqrt(abar_t) x0_hat) / sqrt(1 - abar_t) from the unclipped x0_hat
     DDPM:      x_{t-1} = c0 x0_hat + ct x_t + sigma_t z,   c0 = sqrt(abar_{t-1}) beta_t / (1 - abar_t),
                ct = sqrt(alpha_t) (1 - abar_{t-1}) / (1 - abar_t),
                sigma_t^2 = (1 - abar_{t-1}) / (1 - abar_t) beta_t   ("fixed_small"), no noise at t = 0
@@ -107,24 +120,43 @@ def ddim_coefficients(abar: np.ndarray, t: int, prev_t: int) -> dict:
             "sqrt_a_prev": math.sqrt(a_prev), "sqrt_1ma_prev": math.sqrt(1.0 - a_prev)}
 
 
+PREDICTION_TYPES = ("sample", "epsilon")
+
+
+def split_prediction(x, out, c: dict, clip: float, prediction_type: str = "epsilon"):
+    """``(x0_hat, eps_hat)`` from the network output at step ``t`` (coefficients ``c``).
+
+    ``"epsilon"``: ``x0_hat = (x_t - sqrt(1 - abar_t) out) / sqrt(abar_t)``, ``eps_hat = out``;
+    ``"sample"``: ``x0_hat = out``, ``eps_hat = (x_t - sqrt(abar_t) out) / sqrt(1 - abar_t)``.
+    ``x0_hat`` is then clipped to ``[-clip, clip]`` (``eps_hat`` comes from the unclipped one,
+    as in diffusers).
+    """
+    if prediction_type == "epsilon":
+        eps, x0 = out, (x - c["sqrt_1ma"] * out) / c["sqrt_a"]
+    elif prediction_type == "sample":
+        x0, eps = out, (x - c["sqrt_a"] * out) / c["sqrt_1ma"]
+    else:
+        raise ValueError(f"prediction_type must be one of {PREDICTION_TYPES}, got {prediction_type!r}")
+    return (x0.clamp(-clip, clip) if clip else x0), eps
+
+
 def predict_x0(x, eps, c: dict, clip: float):
     """``x0_hat = (x_t - sqrt(1 - abar_t) eps) / sqrt(abar_t)``, clipped to ``[-clip, clip]``."""
-    x0 = (x - c["sqrt_1ma"] * eps) / c["sqrt_a"]
-    return x0.clamp(-clip, clip) if clip else x0
+    return split_prediction(x, eps, c, clip, "epsilon")[0]
 
 
-def ddpm_step(x, eps, c: dict, clip: float, noise=None):
+def ddpm_step(x, out, c: dict, clip: float, noise=None, prediction_type: str = "epsilon"):
     """One ancestral DDPM step: ``x_{t-1} = c0 x0_hat + ct x_t + sigma_t z``; returns ``(x_prev, x0_hat)``."""
-    x0 = predict_x0(x, eps, c, clip)
-    out = c["c0"] * x0 + c["ct"] * x
+    x0, _ = split_prediction(x, out, c, clip, prediction_type)
+    prev = c["c0"] * x0 + c["ct"] * x
     if c["sigma"] > 0 and noise is not None:
-        out = out + c["sigma"] * noise
-    return out, x0
+        prev = prev + c["sigma"] * noise
+    return prev, x0
 
 
-def ddim_step(x, eps, c: dict, clip: float):
-    """One DDIM step with eta = 0: ``x_prev = sqrt(abar_prev) x0_hat + sqrt(1 - abar_prev) eps``."""
-    x0 = predict_x0(x, eps, c, clip)
+def ddim_step(x, out, c: dict, clip: float, prediction_type: str = "epsilon"):
+    """One DDIM step with eta = 0: ``x_prev = sqrt(abar_prev) x0_hat + sqrt(1 - abar_prev) eps_hat``."""
+    x0, eps = split_prediction(x, out, c, clip, prediction_type)
     return c["sqrt_a_prev"] * x0 + c["sqrt_1ma_prev"] * eps, x0
 
 
@@ -138,13 +170,21 @@ def noise_bank(n_steps: int, seed: int = 0, dim: int = CHUNK_DIM) -> torch.Tenso
 # the model
 # ----------------------------------------------------------------------------------------
 class DiffusionPolicy(PolicyModel):
-    """Noise-prediction diffusion policy on the shared backbone (DDPM training, DDPM/DDIM sampling)."""
+    """Diffusion policy on the shared backbone (DDPM training, DDPM/DDIM sampling).
+
+    ``prediction_type``: ``"sample"`` (x0-prediction, the default) or ``"epsilon"`` (noise
+    prediction); see the module docstring for why the default predicts ``x_0``.
+    """
 
     kind = "ddpm"
 
     def __init__(self, num_train_steps: int = T_TRAIN, beta_schedule: str = "squaredcos_cap_v2",
-                 gamma_scale: float = DIFFUSION_SCALE, clip_sample_range: float | None = None, **arch):
+                 gamma_scale: float = DIFFUSION_SCALE, clip_sample_range: float | None = None,
+                 prediction_type: str = "sample", **arch):
         super().__init__()
+        if prediction_type not in PREDICTION_TYPES:
+            raise ValueError(f"prediction_type must be one of {PREDICTION_TYPES}, got {prediction_type!r}")
+        self.prediction_type = prediction_type
         self.T = int(num_train_steps)
         self.beta_schedule = beta_schedule
         self.gamma_scale = float(gamma_scale)
@@ -160,7 +200,7 @@ class DiffusionPolicy(PolicyModel):
 
     # --- training ---------------------------------------------------------------------
     def compute_loss(self, obs, actions, t=None, noise=None):
-        """Epsilon-prediction MSE at random steps ``t`` (``(loss, {"eps", "total"})``)."""
+        """MSE of the prediction target at random steps ``t``: ``(loss, {"x0" or "eps", "total"})``."""
         x0 = self.gamma_scale * actions.reshape(actions.shape[0], -1)
         B = x0.shape[0]
         if t is None:
@@ -170,10 +210,27 @@ class DiffusionPolicy(PolicyModel):
         sa = self._sqrt_abar.to(x0.device)[t].unsqueeze(-1)
         s1 = self._sqrt_1mabar.to(x0.device)[t].unsqueeze(-1)
         x_t = sa * x0 + s1 * noise
-        eps = self.net(obs, x_t, t.to(x0.dtype) / self.T)
-        loss = torch.mean((eps - noise) ** 2)
+        out = self.net(obs, x_t, t.to(x0.dtype) / self.T)
+        target, term = (x0, "x0") if self.prediction_type == "sample" else (noise, "eps")
+        loss = torch.mean((out - target) ** 2)
         val = float(loss.detach())
-        return loss, {"eps": val, "total": val}
+        return loss, {term: val, "total": val}
+
+    def x0_error(self, obs, actions, t: int, noise=None) -> float:
+        """Mean squared error of the one-step ``x0_hat`` (clipped) at step ``t``, unscaled units.
+
+        The validation metric that tracks the closed loop (chapter 07): at DDIM's first step
+        (t = 84) this is where the avoidance decision is made.
+        """
+        x0 = self.gamma_scale * actions.reshape(actions.shape[0], -1)
+        if noise is None:
+            noise = torch.randn(x0.shape, generator=torch.Generator().manual_seed(t))
+        c = ddpm_coefficients(self.alphas_cumprod, int(t), int(t) - 1)
+        x_t = c["sqrt_a"] * x0 + c["sqrt_1ma"] * noise
+        with torch.inference_mode():
+            out = self.net(obs, x_t, torch.full((x0.shape[0],), t / self.T))
+            x0_hat, _ = split_prediction(x_t, out, c, self.clip, self.prediction_type)
+        return float(torch.mean((x0_hat - x0) ** 2)) / self.gamma_scale ** 2
 
     # --- sampling ---------------------------------------------------------------------
     def sampler(self, method: str = "ddpm", steps: int | None = None) -> list[dict]:
@@ -217,11 +274,11 @@ class DiffusionPolicy(PolicyModel):
             o = self.net.normalizer(obs)
             x = noise[0].clone()
             for k, c in enumerate(plan):
-                eps = mlp(torch.cat([x, phi[k].expand(B, -1), o], dim=-1))
+                out = mlp(torch.cat([x, phi[k].expand(B, -1), o], dim=-1))
                 if method == "ddpm":
-                    x, x0 = step(x, eps, c, self.clip, noise[k + 1])
+                    x, x0 = step(x, out, c, self.clip, noise[k + 1], self.prediction_type)
                 else:
-                    x, x0 = step(x, eps, c, self.clip)
+                    x, x0 = step(x, out, c, self.clip, self.prediction_type)
                 if trajectory:
                     traj.append((c["t"], x.clone(), x0.clone()))
         return (x, traj) if trajectory else x
@@ -234,7 +291,8 @@ class DiffusionPolicy(PolicyModel):
 
     def config(self) -> dict:
         return {"kind": self.kind, "num_train_steps": self.T, "beta_schedule": self.beta_schedule,
-                "gamma_scale": self.gamma_scale, "clip_sample_range": self.clip, **self._arch}
+                "gamma_scale": self.gamma_scale, "clip_sample_range": self.clip,
+                "prediction_type": self.prediction_type, **self._arch}
 
 
 # ----------------------------------------------------------------------------------------

@@ -30,6 +30,7 @@ import numpy as np
 
 from .controller import Controller, load_controller, parse_names
 from .errors import PierflowError
+from . import protocol as protocols
 from .io import atomic_write_json
 from .scenarios import sample
 from .sim import BatchSim
@@ -61,12 +62,13 @@ def set_threads(threads: int | None) -> int | None:
 
 def measure(controller: Controller, queries: int = 300, warmup: int = WARMUP_MIN, seed: int = 0,
             family: str = "eval", scenarios=None, network: bool | None = None,
-            max_episodes: int = 10_000) -> dict:
+            max_episodes: int = 10_000, protocol=None) -> dict:
     """Time ``queries`` single decisions of ``controller`` along its own closed-loop episodes.
 
     Returns ``{"latency_ms": [...], "network_ms": [...] or None, "episodes": n,
     "decisions": total}`` with the raw per-query milliseconds (warm-up excluded).
-    ``scenarios`` (a list) replaces the family when given (cycled through).
+    ``scenarios`` (a list) replaces the family when given (cycled through).  Episodes run
+    under ``protocol`` (default ``paper``), as in the benchmark.
     """
     if queries < 1:
         raise PierflowError("latency: --queries must be at least 1")
@@ -81,8 +83,9 @@ def measure(controller: Controller, queries: int = 300, warmup: int = WARMUP_MIN
         if episode >= max_episodes:
             raise PierflowError(f"latency: only {len(lat)} of {queries} queries after {episode} episodes")
         scen = scenarios[episode % len(scenarios)] if scenarios else sample(seed + episode, family)
+        scen = protocols.get(protocol).apply([scen])[0]
         episode += 1
-        sim = BatchSim([scen])
+        sim = BatchSim([scen], protocol=protocol)
         controller.reset(scen)
         E_ = controller.execute_steps
         while not sim.done[0] and len(lat) < queries:
@@ -114,11 +117,11 @@ def measure(controller: Controller, queries: int = 300, warmup: int = WARMUP_MIN
 
 
 def controller_block(controller: Controller, queries: int, warmup: int = WARMUP_MIN, seed: int = 0,
-                     threads: int | None = 1) -> dict:
+                     threads: int | None = 1, protocol=None) -> dict:
     """The per-controller block of ``latency.json`` (also used beside ``bench`` runs)."""
     n_threads = set_threads(threads)
     t0 = time.perf_counter()
-    raw = measure(controller, queries=queries, warmup=warmup, seed=seed)
+    raw = measure(controller, queries=queries, warmup=warmup, seed=seed, protocol=protocol)
     block = {"latency_ms": summarize_ms(raw["latency_ms"]),
              "network_ms": summarize_ms(raw["network_ms"]) if raw["network_ms"] is not None else None,
              "threads": n_threads, "queries": len(raw["latency_ms"]), "warmup": max(warmup, WARMUP_MIN),
@@ -138,14 +141,15 @@ def protocol(queries: int, warmup: int, seed: int, threads) -> dict:
 
 
 def run(names, queries: int = 300, warmup: int = WARMUP_MIN, seed: int = 0, threads: int | None = 1,
-        controller_kwargs: dict | None = None, log=print) -> dict:
+        controller_kwargs: dict | None = None, log=print, protocol_name=None) -> dict:
     """Measure several controllers; returns the ``latency.json`` document (DESIGN.md)."""
     controller_kwargs = controller_kwargs or {}
-    doc = {"version": 1, "machine": machine_info(), "protocol": protocol(queries, warmup, seed, threads),
-           "controllers": {}}
+    proto = protocols.get(protocol_name)
+    doc = {"version": 1, "machine": machine_info(),
+           "protocol": {**proto.to_dict(), **protocol(queries, warmup, seed, threads)}, "controllers": {}}
     for name in names:
         ctrl = load(name, **controller_kwargs.get(name, {}))
-        block = controller_block(ctrl, queries, warmup, seed, threads)
+        block = controller_block(ctrl, queries, warmup, seed, threads, protocol=proto)
         doc["controllers"][name] = block
         if log:
             lm, nm = block["latency_ms"], block["network_ms"]
@@ -184,6 +188,7 @@ def add_cli(sub) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch threads (0: leave torch's default)")
     p.add_argument("--checkpoint", action="append", help="PATH or NAME=PATH (repeatable)")
     p.add_argument("--out", required=True)
+    protocols.add_argument(p)
     p.set_defaults(func=_cli)
 
 
@@ -191,7 +196,7 @@ def _cli(args) -> int:
     names = parse_names(args.controllers)   # refuses unknown names (a PierflowError)
     threads = args.threads or None
     doc = run(names, queries=args.queries, warmup=args.warmup, seed=args.seed, threads=threads,
-              controller_kwargs=parse_checkpoints(args.checkpoint, names))
+              controller_kwargs=parse_checkpoints(args.checkpoint, names), protocol_name=args.protocol)
     atomic_write_json(args.out, doc)
     print(f"wrote latency of {len(names)} controller(s) to {args.out}")
     return 0

@@ -430,6 +430,18 @@ def make_controller(**kwargs) -> MPCController:
     return MPCController(**kwargs)
 
 
+def make_single_start(**kwargs) -> MPCController:
+    """``"mpc-single-start"``: the expert without the stuck-detecting multi-start (``explore``).
+
+    The paper's expert is a plain warm-started MPC; ours adds the exploration restarts that
+    collected the data.  Table II reports both.
+    """
+    kwargs.setdefault("explore", False)
+    ctl = make_controller(**kwargs)
+    ctl.name = "mpc-single-start"
+    return ctl
+
+
 # ----------------------------------------------------------------------------------------
 # helpers for the book and the tests
 # ----------------------------------------------------------------------------------------

@@ -207,6 +207,8 @@ def load_checkpoint(path, expect_kind: str | None = None, device="cpu") -> tuple
     if expect_kind is not None and kind != expect_kind:
         raise CheckpointError(f"checkpoint {wpath}: holds a {kind!r} model, expected {expect_kind!r}")
     kwargs = {k: v for k, v in cfg["model"].items() if k != "kind"}
+    if kind == "ddpm":                       # written before x0-prediction existed: epsilon
+        kwargs.setdefault("prediction_type", "epsilon")
     model = build_model(kind, **kwargs)
     try:
         state = load_file(str(wpath), device=str(device))

@@ -17,6 +17,9 @@ do not fit this CPU's 8 MB L3 cache, the int8 ones (2.2 MB) do.  The small produ
 raw observation and the latents stay float32.  The numerical cost is measured, not assumed:
 ``tests/test_flow.py`` bounds the candidate error and ``python -m pierflow latency`` /
 ``bench`` report both precisions side by side (data/results/README.md).
+
+``python -m pierflow export`` (``pierflow.export``) writes these same two graphs to files, with a
+JSON contract for code outside pierflow (``controller_graph``, ``quantize_int8``).
 """
 from __future__ import annotations
 
@@ -96,26 +99,39 @@ def decision_graph(WsT, bank_pre, bank, WzT, c, rest, k: int):
     return helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
 
 
+def controller_graph(ctrl):
+    """``decision_graph`` of a ``PierFlowController``'s current folded weights (what its ONNX backends run)."""
+    return decision_graph(ctrl._WsT.numpy(), ctrl._bank_pre.numpy(), ctrl.bank_np, ctrl._WzT.numpy(), ctrl._c.numpy(),
+                          [(W.numpy(), b.numpy()) for W, b in ctrl._rest], ctrl.k)
+
+
+def quantize_int8(model) -> bytes:
+    """The serialised int8 model: the big layers of ``model`` (a ``decision_graph``) dynamically quantised.
+
+    The products that see the raw observation (``obs_matmul``) and the latents (``latent_matmul*``)
+    stay float32; every other MatMul / Gemm gets int8 weights with one scale per matrix.
+    """
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+    keep = [n.name for n in model.graph.node if n.name == "obs_matmul" or n.name.startswith("latent_matmul")]
+    with tempfile.TemporaryDirectory() as tmp:
+        src, dst = os.path.join(tmp, "fp32.onnx"), os.path.join(tmp, "int8.onnx")
+        with open(src, "wb") as f:
+            f.write(model.SerializeToString())
+        logging.disable(logging.WARNING)        # its advice to pre-process applies to conv nets, not here
+        try:
+            quantize_dynamic(src, dst, weight_type=QuantType.QInt8, per_channel=False, nodes_to_exclude=keep)
+        finally:
+            logging.disable(logging.NOTSET)
+        with open(dst, "rb") as f:
+            return f.read()
+
+
 def session(model, precision: str = "fp32", threads: int = 1):
     """An ONNX Runtime CPU session of ``decision_graph``'s model; ``precision="int8"`` quantises the big layers."""
     import onnxruntime as ort
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
-    blob = model.SerializeToString()
-    if precision == "int8":
-        from onnxruntime.quantization import QuantType, quantize_dynamic
-        keep = [n.name for n in model.graph.node if n.name == "obs_matmul" or n.name.startswith("latent_matmul")]
-        with tempfile.TemporaryDirectory() as tmp:
-            src, dst = os.path.join(tmp, "fp32.onnx"), os.path.join(tmp, "int8.onnx")
-            with open(src, "wb") as f:
-                f.write(blob)
-            logging.disable(logging.WARNING)        # its advice to pre-process applies to conv nets, not here
-            try:
-                quantize_dynamic(src, dst, weight_type=QuantType.QInt8, per_channel=False, nodes_to_exclude=keep)
-            finally:
-                logging.disable(logging.NOTSET)
-            with open(dst, "rb") as f:
-                blob = f.read()
+    blob = quantize_int8(model) if precision == "int8" else model.SerializeToString()
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = int(threads)
     opts.inter_op_num_threads = 1

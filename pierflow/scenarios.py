@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import MAX_TIME_S, R_ROB, SEED_BASE, SEED_SPAN
+from . import protocol as protocols
+from .config import R_ROB, SEED_BASE, SEED_SPAN
 from .errors import PierflowError
 from .io import atomic_write_text
 
@@ -40,7 +41,7 @@ class Scenario:
     start: np.ndarray            # (6,) [x, y, theta, vx, vy, omega]; velocities in the body frame
     goal: np.ndarray             # (3,) [x, y, theta]
     obstacles: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
-    max_time_s: float = MAX_TIME_S
+    max_time_s: float = protocols.PAPER.max_time_s
     seed: int | None = None
 
     def obstacles_at(self, t: float) -> np.ndarray:
@@ -73,10 +74,11 @@ def family_seed(family: str, index: int) -> int:
     return SEED_BASE[family] + index
 
 
-def sample(seed: int, family: str | None = None, n_obstacles: int = 3) -> Scenario:
+def sample(seed: int, family: str | None = None, n_obstacles: int = 3, protocol=None) -> Scenario:
     """Draw one scenario of the paper's family from an integer seed.
 
-    With ``family`` given, ``seed`` is an index inside that family's seed range.
+    With ``family`` given, ``seed`` is an index inside that family's seed range.  The scenario
+    carries the time limit of ``protocol`` (a name or ``Protocol``; default ``paper``).
     """
     gseed = family_seed(family, seed) if family else int(seed)
     rng = np.random.default_rng(gseed)
@@ -110,12 +112,12 @@ def sample(seed: int, family: str | None = None, n_obstacles: int = 3) -> Scenar
         obstacles.append([pos[0], pos[1], vel[0], vel[1], radius])
     sid = f"{family}-{seed:07d}" if family else f"seed-{gseed}"
     return Scenario(id=sid, start=start, goal=goal, obstacles=np.array(obstacles).reshape(-1, 5),
-                    max_time_s=MAX_TIME_S, seed=gseed)
+                    max_time_s=protocols.get(protocol).max_time_s, seed=gseed)
 
 
-def suite(family: str, n: int, start: int = 0) -> list[Scenario]:
-    """``n`` consecutive members of a family, from index ``start``."""
-    return [sample(i, family) for i in range(start, start + n)]
+def suite(family: str, n: int, start: int = 0, protocol=None) -> list[Scenario]:
+    """``n`` consecutive members of a family, from index ``start``, under ``protocol``."""
+    return [sample(i, family, protocol=protocol) for i in range(start, start + n)]
 
 
 # ----------------------------------------------------------------------------------------

@@ -27,7 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .config import DT, GOAL_TOL, R_ROB, TAU_V, V_MAX, W_MAX
+from . import protocol as protocols
+from .config import DT, TAU_V, V_MAX, W_MAX
 from .controller import Controller, View
 
 OUTCOMES = ("success", "collision", "timeout")
@@ -85,10 +86,18 @@ def pad_obstacles(scenarios):
 
 
 class BatchSim:
-    """N episodes in lockstep.  Finished episodes stop moving and keep their outcome."""
+    """N episodes in lockstep.  Finished episodes stop moving and keep their outcome.
 
-    def __init__(self, scenarios, dt: float = DT):
+    ``protocol`` (name or ``Protocol``, default ``paper``) gives the goal tolerance and robot
+    radius, and refuses scenarios it cannot score; each scenario's ``max_time_s`` is its limit.
+    """
+
+    def __init__(self, scenarios, dt: float = DT, protocol=None):
         self.scenarios = list(scenarios)
+        self.protocol = protocols.get(protocol)
+        for s in self.scenarios:
+            self.protocol.check(s)
+        self.goal_tol, self.r_rob = self.protocol.goal_tol_m, self.protocol.robot_radius_m
         self.dt = dt
         n = len(self.scenarios)
         self.state = np.stack([s.start for s in self.scenarios]).astype(float)
@@ -124,7 +133,7 @@ class BatchSim:
         if q0.shape[1] == 0:
             return np.zeros(len(p0), bool)
         d = swept_min_distance(p0[:, None, :], p1[:, None, :], q0[..., :2], q1[..., :2])
-        surf = np.where(mask, d - R_ROB - q0[..., 4], np.inf)
+        surf = np.where(mask, d - self.r_rob - q0[..., 4], np.inf)
         clearance = surf.min(axis=1)
         self.min_clearance[act] = np.minimum(self.min_clearance[act], clearance)
         return clearance < 0.0
@@ -153,7 +162,7 @@ class BatchSim:
         speed = np.zeros(len(self))
         speed[act] = np.linalg.norm(s1[:, 3:5], axis=1)
         self.speed_hist.append(speed)
-        reached = np.linalg.norm(s1[:, :2] - self.goal[act, :2], axis=1) <= GOAL_TOL
+        reached = np.linalg.norm(s1[:, :2] - self.goal[act, :2], axis=1) <= self.goal_tol
         late = self.t[act] >= self.max_time[act] - 1e-9
         idx = np.flatnonzero(act)
         out = np.where(hit, "collision", np.where(reached, "success", np.where(late, "timeout", "")))
@@ -202,14 +211,14 @@ class EpisodeResult:
 
 
 def run_episode(scenario, controller: Controller, execute_steps: int | None = None,
-                keep_plans: bool = False) -> EpisodeResult:
+                keep_plans: bool = False, protocol=None) -> EpisodeResult:
     """Run one closed-loop episode: plan, execute the first ``execute_steps`` commands, repeat.
 
     ``execute_steps`` defaults to the controller's own (E = 2 for the learned policies).
     Each ``plan`` call is timed (``latency_ms``).  ``keep_plans`` stores every Plan.
     """
     E_ = execute_steps or controller.execute_steps
-    sim = BatchSim([scenario])
+    sim = BatchSim([scenario], protocol=protocol)
     controller.reset(scenario)
     lat, traj, cmds, plans = [], [np.r_[0.0, sim.state[0]]], [], []
     while not sim.done[0]:
@@ -229,7 +238,7 @@ def run_episode(scenario, controller: Controller, execute_steps: int | None = No
 
 
 def run_batch(scenarios, controller: Controller, execute_steps: int | None = None,
-              progress=None) -> list[EpisodeResult]:
+              progress=None, protocol=None) -> list[EpisodeResult]:
     """Run many episodes in lockstep with one ``plan_batch`` call per planning instant.
 
     The same arithmetic as ``run_episode`` (it is a batch of one there), so a deterministic
@@ -237,7 +246,7 @@ def run_batch(scenarios, controller: Controller, execute_steps: int | None = Non
     receiving the number of episodes that just finished.
     """
     E_ = execute_steps or controller.execute_steps
-    sim = BatchSim(scenarios)
+    sim = BatchSim(scenarios, protocol=protocol)
     controller.reset(None)
     n = len(sim)
     chunks = np.zeros((n, 0, 3))

@@ -27,11 +27,11 @@ and ``config()``.
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import math
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +47,7 @@ VAL_FRAC = 0.1
 VAL_NOISE_SEED = 12345  # validation losses use the same noise draws every epoch
 LR_FLOOR = 0.1          # the cosine schedule ends at lr * LR_FLOOR
 DEFAULTS = {"epochs": 20, "batch_size": 256, "lr": 1e-3, "seed": 0}
+SELECT = ("val", "closed-loop")
 CHECKPOINT_DIR = DATA_DIR / "checkpoints"
 
 
@@ -183,179 +184,271 @@ def _fmt(terms: dict) -> str:
 
 
 # ----------------------------------------------------------------------------------------
-# the trainer
+# the trainer, in named steps
 # ----------------------------------------------------------------------------------------
-def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_size: int = DEFAULTS["batch_size"],
-          lr: float = DEFAULTS["lr"], seed: int = DEFAULTS["seed"], device: str = "auto", resume: bool = False,
-          log=print, progress: bool = True, max_batches: int | None = None, keep_resume: bool = False,
-          model_kwargs: dict | None = None, command: str | None = None, log_every: int = 10,
-          time_budget_s: float | None = None, init_from=None) -> dict:
-    """Train a ``kind`` model on a dataset and write its best checkpoint to ``out``.
+@dataclass
+class Run:
+    """Everything one training run is (what the checkpoint JSON records of it)."""
 
-    ``data_path`` is a dataset file (or an already loaded dataset object).  ``max_batches``
-    caps the mini-batches per epoch (short demonstration runs).  ``time_budget_s`` fixes the
-    number of epochs after the first one of this run: ``min(epochs, budget / seconds of that epoch)``
-    (the cosine schedule then follows the fixed number).  ``init_from`` starts from the weights of
-    an earlier checkpoint of the same kind and dataset (a warm restart: fresh Adam, a new cosine
-    cycle; the earlier epochs are recorded as ``previous_epochs``).  Returns a summary dict:
-    ``checkpoint``, ``epochs``, ``best_epoch``, ``history`` (per epoch: ``train`` and ``val``
-    loss terms, ``lr``, ``seconds``), ``final_train``, ``final_val``, ``best_val``, ``wall_s``,
-    ``seconds_per_epoch``, ``dataset_hash``, ``n_train``, ``n_val``, ``device``, and ``steps``:
-    the training loss terms of every ``log_every``-th mini-batch (``{"step", **terms}``, this run only).
-    """
+    kind: str
+    epochs: int
+    batch_size: int
+    lr: float
+    seed: int
+    device: torch.device
+    source: str = ""
+    dhash: str = ""
+    n_train: int = 0
+    n_val: int = 0
+    max_batches: int | None = None
+    command: str | None = None
+    select: str = "val"
+    closed_loop_every: int = 0
+    closed_loop_cases: int = 0
+    patience: int | None = None
+
+
+@dataclass
+class Progress:
+    """The state that moves from epoch to epoch (and into the resume file)."""
+
+    history: list = field(default_factory=list)
+    steps: list = field(default_factory=list)
+    step: int = 0
+    start_epoch: int = 0
+    best_score: tuple = (math.inf,)
+    best_epoch: int = -1
+    elapsed_before: float = 0.0
+
+
+def _prepare(run: Run, data_path, model_kwargs, init_from, log):
+    """Data split, a fresh model with its normaliser fitted on the training split, warm start."""
     from . import dataset as ds_mod
-    if kind not in MODEL_KINDS:
-        raise TrainError(f"unknown model {kind!r}; choose from {', '.join(MODEL_KINDS)}")
-    if epochs < 1 or batch_size < 1 or not lr > 0:
-        raise TrainError(f"epochs ({epochs}) and batch size ({batch_size}) must be >= 1 and lr ({lr}) > 0")
-    log = log or (lambda *a, **k: None)
-    dev = resolve_device(device)
-    t_start = time.perf_counter()
-    ds, source, dhash = load_data(data_path)
-    train_idx, val_idx = ds_mod.split(ds, val_frac=VAL_FRAC, seed=SPLIT_SEED)
-    train_idx, val_idx = np.asarray(train_idx), np.asarray(val_idx)
+    ds, run.source, run.dhash = load_data(data_path)
+    train_idx, val_idx = (np.asarray(i) for i in ds_mod.split(ds, val_frac=VAL_FRAC, seed=SPLIT_SEED))
     if len(train_idx) == 0 or len(val_idx) == 0:
-        raise TrainError(f"dataset {source}: too few episodes for a {1 - VAL_FRAC:.0%}/{VAL_FRAC:.0%} split")
+        raise TrainError(f"dataset {run.source}: too few episodes for a {1 - VAL_FRAC:.0%}/{VAL_FRAC:.0%} split")
+    run.n_train, run.n_val = len(train_idx), len(val_idx)
     obs_all = np.asarray(ds.obs, dtype=np.float32)
     act_all = np.asarray(ds.actions, dtype=np.float32)
-
-    torch.manual_seed(seed)
-    model = build_model(kind, **(model_kwargs or {}))
+    torch.manual_seed(run.seed)
+    model = build_model(run.kind, **(model_kwargs or {}))
     fit_normalizer(model.net.normalizer, obs_all[train_idx])   # statistics of the training split only
-    previous = None
-    if init_from is not None:
-        from .networks import load_checkpoint
-        init_model, init_cfg = load_checkpoint(init_from, expect_kind=kind)
-        if init_cfg.get("dataset", {}).get("sha256") != dhash:
-            raise TrainError(f"--init-from {init_from}: trained on another dataset")
-        model.load_state_dict(init_model.state_dict())
-        prev_tr = init_cfg.get("training", {})
-        previous = {"checkpoint": str(init_from), "epochs": prev_tr.get("epochs_total", prev_tr.get("epochs_done")),
-                    "wall_s": prev_tr.get("wall_s_total", prev_tr.get("wall_s")), "command": prev_tr.get("command"),
-                    "history": chained_history(prev_tr),
-                    "runs": list(prev_tr.get("previous_runs") or []) + [
-                        {"command": prev_tr.get("command"), "epochs": prev_tr.get("epochs_done"),
-                         "wall_s": prev_tr.get("wall_s")}]}
-        log(f"starting from {init_from} ({previous['epochs']} epochs trained before)")
-    model.to(dev).train()
-    tr_obs = torch.as_tensor(obs_all[train_idx], device=dev)
-    tr_act = torch.as_tensor(act_all[train_idx], device=dev)
-    va_obs = torch.as_tensor(obs_all[val_idx], device=dev)
-    va_act = torch.as_tensor(act_all[val_idx], device=dev)
-    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    previous = _warm_start(model, run, init_from, log) if init_from is not None else None
+    model.to(run.device).train()
+    dev = run.device
+    tensors = [torch.as_tensor(a, device=dev) for a in (obs_all[train_idx], act_all[train_idx],
+                                                        obs_all[val_idx], act_all[val_idx])]
+    return model, tensors, previous
 
-    history: list = []
-    steps: list = []
-    step = 0
-    start_epoch, best_val, best_epoch, elapsed_before = 0, math.inf, -1, 0.0
-    if resume:
-        state = _load_resume(out, model, opt, dev)
-        if state.get("kind") != kind or state.get("dataset_hash") != dhash:
-            raise TrainError(f"--resume: the resume state beside {out} is for {state.get('kind')!r} on "
-                             "another dataset; start without --resume")
-        history, start_epoch = state["history"], state["epoch"]
-        best_val, best_epoch = state["best_val"], state["best_epoch"]
-        elapsed_before = state.get("wall_s", 0.0)
-        log(f"resuming {kind} from epoch {start_epoch} (best val total {best_val:.4g} at epoch {best_epoch})")
-    if start_epoch >= epochs:
-        log(f"nothing to do: {start_epoch} of {epochs} epochs already trained")
 
-    n_par = count_parameters(model)
-    log(f"training {kind} ({n_par:,} parameters) on {dev}: {len(train_idx):,} train / {len(val_idx):,} val "
-        f"samples from {source}, {epochs} epochs, batch {batch_size}, lr {lr:g}, seed {seed}")
-    try:
-        from tqdm.auto import tqdm
-    except ImportError:  # pragma: no cover
-        tqdm = None
+def _warm_start(model, run: Run, init_from, log) -> dict:
+    """Load an earlier checkpoint's weights; returns the record of the runs before."""
+    from .networks import load_checkpoint
+    init_model, init_cfg = load_checkpoint(init_from, expect_kind=run.kind)
+    if init_cfg.get("dataset", {}).get("sha256") != run.dhash:
+        raise TrainError(f"--init-from {init_from}: trained on another dataset")
+    model.load_state_dict(init_model.state_dict())
+    prev_tr = init_cfg.get("training", {})
+    previous = {"checkpoint": str(init_from), "epochs": prev_tr.get("epochs_total", prev_tr.get("epochs_done")),
+                "wall_s": prev_tr.get("wall_s_total", prev_tr.get("wall_s")), "command": prev_tr.get("command"),
+                "history": chained_history(prev_tr),
+                "runs": list(prev_tr.get("previous_runs") or []) + [
+                    {"command": prev_tr.get("command"), "epochs": prev_tr.get("epochs_done"),
+                     "wall_s": prev_tr.get("wall_s")}]}
+    log(f"starting from {init_from} ({previous['epochs']} epochs trained before)")
+    return previous
+
+
+def _resume(run: Run, out, model, opt, log) -> Progress:
+    state = _load_resume(out, model, opt, run.device)
+    if state.get("kind") != run.kind or state.get("dataset_hash") != run.dhash:
+        raise TrainError(f"--resume: the resume state beside {out} is for {state.get('kind')!r} on "
+                         "another dataset; start without --resume")
+    prog = Progress(history=state["history"], start_epoch=state["epoch"],
+                    best_score=tuple(state.get("best_score") or (state["best_val"],)),
+                    best_epoch=state["best_epoch"], elapsed_before=state.get("wall_s", 0.0))
+    log(f"resuming {run.kind} from epoch {prog.start_epoch} (best epoch {prog.best_epoch})")
+    return prog
+
+
+def _run_epoch(run: Run, model, opt, tr_obs, tr_act, epoch: int, prog: Progress, progress: bool,
+               log_every: int) -> tuple[dict, float]:
+    """One pass over the training split (seeded batches and model noise): mean loss terms, lr."""
+    from .progress import bar as progress_bar
+    from .progress import on_terminal
+    cur_lr = lr_at(epoch, run.epochs, run.lr)
+    for g in opt.param_groups:
+        g["lr"] = cur_lr
+    gen = torch.Generator().manual_seed(run.seed * 100_003 + epoch)
+    torch.manual_seed(run.seed * 1_000_003 + epoch)       # the model's own noise (z_0, tau, ...)
     n_tr = tr_obs.shape[0]
-    per_epoch = math.ceil(n_tr / batch_size)
-    if max_batches:
-        per_epoch = min(per_epoch, int(max_batches))
-
-    for epoch in itertools.count(start_epoch):
-        if epoch >= epochs:
+    per_epoch = math.ceil(n_tr / run.batch_size)
+    if run.max_batches:
+        per_epoch = min(per_epoch, int(run.max_batches))
+    acc: dict = {}
+    seen = 0
+    bar = progress_bar(per_epoch, f"{run.kind} epoch {epoch + 1}/{run.epochs}", "batch",
+                       enabled=progress and on_terminal())
+    for b, idx in enumerate(_batches(n_tr, run.batch_size, gen)):
+        if b >= per_epoch:
             break
-        t0 = time.perf_counter()
-        cur_lr = lr_at(epoch, epochs, lr)
-        for g in opt.param_groups:
-            g["lr"] = cur_lr
-        gen = torch.Generator().manual_seed(seed * 100_003 + epoch)
-        torch.manual_seed(seed * 1_000_003 + epoch)       # the model's own noise (z_0, tau, ...)
-        acc: dict = {}
-        seen = 0
-        bar = tqdm(total=per_epoch, desc=f"{kind} epoch {epoch + 1}/{epochs}", leave=False,
-                   disable=not progress, file=sys.stderr) if tqdm else None
-        for b, idx in enumerate(_batches(n_tr, batch_size, gen)):
-            if b >= per_epoch:
-                break
-            idx = idx.to(dev)
-            loss, terms = model.compute_loss(tr_obs[idx], tr_act[idx])
-            if not torch.isfinite(loss):
-                raise TrainError(f"{kind}: the loss became {float(loss)} in epoch {epoch + 1}; try a smaller --lr")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            _accumulate(acc, terms, len(idx))
-            seen += len(idx)
-            step += 1
-            if log_every and step % log_every == 0:
-                steps.append({"step": step, "epoch": epoch + 1, **terms})
-            if bar is not None:
-                bar.update(1)
-                if b % 20 == 0:
-                    bar.set_postfix(loss=f"{terms['total']:.4g}")
+        idx = idx.to(run.device)
+        loss, terms = model.compute_loss(tr_obs[idx], tr_act[idx])
+        if not torch.isfinite(loss):
+            raise TrainError(f"{run.kind}: the loss became {float(loss)} in epoch {epoch + 1}; try a smaller --lr")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        _accumulate(acc, terms, len(idx))
+        seen += len(idx)
+        prog.step += 1
+        if log_every and prog.step % log_every == 0:
+            prog.steps.append({"step": prog.step, "epoch": epoch + 1, **terms})
         if bar is not None:
-            bar.close()
-        tr_terms = {k: v / max(seen, 1) for k, v in acc.items()}
-        va_terms = evaluate(model, va_obs, va_act)
-        secs = time.perf_counter() - t0
-        history.append({"epoch": epoch + 1, "lr": cur_lr, "seconds": round(secs, 2),
-                        "train": tr_terms, "val": va_terms})
-        if time_budget_s and epoch == start_epoch:
-            fit = max(epoch + 1, min(epochs, int((time_budget_s - (time.perf_counter() - t_start)) / secs) + epoch + 1))
-            if fit != epochs:
-                log(f"time budget {time_budget_s:.0f} s at {secs:.0f} s/epoch: {fit} epochs instead of {epochs}")
-                epochs = fit
-        improved = va_terms["total"] < best_val
-        wall = elapsed_before + time.perf_counter() - t_start
-        if improved:
-            best_val, best_epoch = va_terms["total"], epoch + 1
-            extra = _extra(kind, source, dhash, epoch + 1, epochs, best_epoch, history, wall, batch_size,
-                           lr, seed, dev, command, len(train_idx), len(val_idx), max_batches)
-            extra["architecture"] = dict(model.net.arch)
-            _add_previous(extra, previous)
-            extra["normalization"].update(mean=[round(float(x), 6) for x in model.net.normalizer.mean],
-                                          std=[round(float(x), 6) for x in model.net.normalizer.std])
-            save_checkpoint(out, model, extra=extra)
-        _save_resume(out, model, opt, {"kind": kind, "dataset_hash": dhash, "epoch": epoch + 1,
-                                       "epochs": epochs, "best_val": best_val, "best_epoch": best_epoch,
-                                       "history": history, "wall_s": wall})
-        log(f"epoch {epoch + 1}/{epochs} ({secs:.1f} s): train {_fmt(tr_terms)} | val {_fmt(va_terms)}"
-            + ("  * best" if improved else ""))
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return {k: v / max(seen, 1) for k, v in acc.items()}, cur_lr
 
-    wall = elapsed_before + time.perf_counter() - t_start
+
+def _validate(run: Run, model, va_obs, va_act, epoch: int) -> dict:
+    """Validation loss terms, the diffusion's one-step x0 errors, and (every few epochs) the
+    closed-loop score on validation-family cases (``pierflow.selection``)."""
+    from . import selection
+    terms = evaluate(model, va_obs, va_act)
+    terms.update(selection.x0_errors(model, va_obs, va_act))
+    last = epoch + 1 == run.epochs
+    if run.closed_loop_every and ((epoch + 1) % run.closed_loop_every == 0 or last):
+        terms.update(selection.closed_loop(model, run.closed_loop_cases))
+    return terms
+
+
+def _score(run: Run, va_terms: dict) -> tuple | None:
+    """Smaller is better; ``None`` when this epoch cannot be compared (no closed loop run)."""
+    if run.select == "closed-loop":
+        if "cl_success" not in va_terms:
+            return None
+        return (-va_terms["cl_success"], va_terms["cl_collision"], va_terms["total"])
+    return (va_terms["total"],)
+
+
+def _save_best(run: Run, out, model, prog: Progress, wall: float, previous) -> None:
+    extra = _extra(run, prog, wall)
+    extra["architecture"] = dict(model.net.arch)
+    _add_previous(extra, previous)
+    extra["normalization"].update(mean=[round(float(x), 6) for x in model.net.normalizer.mean],
+                                  std=[round(float(x), 6) for x in model.net.normalizer.std])
+    save_checkpoint(out, model, extra=extra)
+
+
+def _finish(run: Run, out, prog: Progress, wall: float, previous, keep_resume: bool) -> Path:
+    """Record the whole run in the kept (best) checkpoint's config; drop the resume state."""
     wpath, cpath = checkpoint_paths(out)
-    if history and cpath.exists():   # record the whole run in the kept (best) checkpoint's config
+    if prog.history and cpath.exists():
         cfg = json.loads(cpath.read_text())
-        cfg["training"] = _extra(kind, source, dhash, len(history), epochs, best_epoch, history, wall,
-                                 batch_size, lr, seed, dev, command, len(train_idx), len(val_idx),
-                                 max_batches)["training"]
+        cfg["training"] = _extra(run, prog, wall)["training"]
         _add_previous(cfg, previous)
         atomic_write_json(cpath, cfg)
     if not keep_resume:
         for p in resume_paths(out):
             p.unlink(missing_ok=True)
-    summary = {"kind": kind, "checkpoint": str(wpath), "epochs": len(history), "best_epoch": best_epoch,
-               "best_val": best_val, "history": history,
-               "final_train": history[-1]["train"] if history else None,
-               "final_val": history[-1]["val"] if history else None,
-               "wall_s": round(wall, 2),
-               "seconds_per_epoch": round(float(np.mean([h["seconds"] for h in history])), 2) if history else None,
-               "dataset": source, "dataset_hash": dhash, "n_train": int(len(train_idx)),
-               "n_val": int(len(val_idx)), "device": str(dev), "n_parameters": n_par,
-               "steps": steps}
-    log(f"wrote {wpath} (best epoch {best_epoch}, val total {best_val:.4g}) in {wall:.0f} s")
-    return summary
+    return wpath
+
+
+def _check_args(kind: str, epochs: int, batch_size: int, lr: float, select: str) -> None:
+    if kind not in MODEL_KINDS:
+        raise TrainError(f"unknown model {kind!r}; choose from {', '.join(MODEL_KINDS)}")
+    if epochs < 1 or batch_size < 1 or not lr > 0:
+        raise TrainError(f"epochs ({epochs}) and batch size ({batch_size}) must be >= 1 and lr ({lr}) > 0")
+    if select not in SELECT:
+        raise TrainError(f"--select must be one of {', '.join(SELECT)}, got {select!r}")
+
+
+def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_size: int = DEFAULTS["batch_size"],
+          lr: float = DEFAULTS["lr"], seed: int = DEFAULTS["seed"], device: str = "auto", resume: bool = False,
+          log=print, progress: bool = True, max_batches: int | None = None, keep_resume: bool = False,
+          model_kwargs: dict | None = None, command: str | None = None, log_every: int = 10,
+          time_budget_s: float | None = None, init_from=None, select: str | None = None,
+          closed_loop_every: int = 0, closed_loop_cases: int = 200, patience: int | None = None) -> dict:
+    """Train a ``kind`` model on a dataset and write its best checkpoint to ``out``.
+
+    ``data_path`` is a dataset file (or an already loaded dataset object).  ``max_batches``
+    caps the mini-batches per epoch.  ``time_budget_s`` fixes the number of epochs after the
+    first one of this run (the cosine schedule then follows the fixed number).  ``init_from``
+    starts from an earlier checkpoint of the same kind and dataset (a warm restart).
+    Selection (``select``): ``"val"`` keeps the epoch with the lowest validation ``total``;
+    ``"closed-loop"`` (the default for ``ddpm``) the one with the highest closed-loop success on
+    ``closed_loop_cases`` validation-family cases, run every ``closed_loop_every`` epochs
+    (``pierflow.selection``; never evaluation cases).  ``patience`` stops after that many
+    epochs without a better score.  Returns a summary dict (``checkpoint``, ``epochs``,
+    ``best_epoch``, ``history``, ``final_val``, ``wall_s``, ``seconds_per_epoch``, ...).
+    """
+    select = select or ("closed-loop" if kind == "ddpm" and closed_loop_every else "val")
+    _check_args(kind, epochs, batch_size, lr, select)
+    log = log or (lambda *a, **k: None)
+    run = Run(kind, epochs, batch_size, lr, seed, resolve_device(device), max_batches=max_batches,
+              command=command, select=select, closed_loop_every=int(closed_loop_every or 0),
+              closed_loop_cases=int(closed_loop_cases), patience=patience)
+    t_start = time.perf_counter()
+    model, (tr_obs, tr_act, va_obs, va_act), previous = _prepare(run, data_path, model_kwargs, init_from, log)
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    prog = _resume(run, out, model, opt, log) if resume else Progress()
+    n_par = count_parameters(model)
+    log(f"training {kind} ({n_par:,} parameters) on {run.device}: {run.n_train:,} train / {run.n_val:,} val "
+        f"samples from {run.source}, {epochs} epochs, batch {batch_size}, lr {lr:g}, seed {seed}, "
+        f"selection by {select}")
+    epoch = prog.start_epoch
+    while epoch < run.epochs:
+        t0 = time.perf_counter()
+        tr_terms, cur_lr = _run_epoch(run, model, opt, tr_obs, tr_act, epoch, prog, progress, log_every)
+        va_terms = _validate(run, model, va_obs, va_act, epoch)
+        secs = time.perf_counter() - t0
+        prog.history.append({"epoch": epoch + 1, "lr": cur_lr, "seconds": round(secs, 2),
+                             "train": tr_terms, "val": va_terms})
+        if time_budget_s and epoch == prog.start_epoch:
+            _fit_budget(run, time_budget_s, time.perf_counter() - t_start, secs, epoch, log)
+        score = _score(run, va_terms)
+        improved = score is not None and score < prog.best_score
+        wall = prog.elapsed_before + time.perf_counter() - t_start
+        if improved:
+            prog.best_score, prog.best_epoch = score, epoch + 1
+            _save_best(run, out, model, prog, wall, previous)
+        _save_resume(out, model, opt, {"kind": kind, "dataset_hash": run.dhash, "epoch": epoch + 1,
+                                       "epochs": run.epochs, "best_val": prog.best_score[0],
+                                       "best_score": list(prog.best_score), "best_epoch": prog.best_epoch,
+                                       "history": prog.history, "wall_s": wall})
+        log(f"epoch {epoch + 1}/{run.epochs} ({secs:.1f} s): train {_fmt(tr_terms)} | val {_fmt(va_terms)}"
+            + ("  * best" if improved else ""))
+        epoch += 1
+        if patience and prog.best_epoch > 0 and epoch - prog.best_epoch >= patience:
+            log(f"no better {select} score for {patience} epochs: stopping at epoch {epoch}")
+            break
+    if prog.start_epoch >= run.epochs:
+        log(f"nothing to do: {prog.start_epoch} of {run.epochs} epochs already trained")
+    wall = prog.elapsed_before + time.perf_counter() - t_start
+    wpath = _finish(run, out, prog, wall, previous, keep_resume)
+    log(f"wrote {wpath} (best epoch {prog.best_epoch}, {select} score {prog.best_score[0]:.4g}) in {wall:.0f} s")
+    return _summary(run, prog, wpath, wall, n_par)
+
+
+def _fit_budget(run: Run, budget: float, used: float, secs: float, epoch: int, log) -> None:
+    fit = max(epoch + 1, min(run.epochs, int((budget - used) / secs) + epoch + 1))
+    if fit != run.epochs:
+        log(f"time budget {budget:.0f} s at {secs:.0f} s/epoch: {fit} epochs instead of {run.epochs}")
+        run.epochs = fit
+
+
+def _summary(run: Run, prog: Progress, wpath, wall: float, n_par: int) -> dict:
+    h = prog.history
+    best = h[prog.best_epoch - 1]["val"] if prog.best_epoch > 0 and h else None
+    return {"kind": run.kind, "checkpoint": str(wpath), "epochs": len(h), "best_epoch": prog.best_epoch,
+            "best_val": best["total"] if best else None, "best_score": list(prog.best_score),
+            "history": h, "final_train": h[-1]["train"] if h else None,
+            "final_val": h[-1]["val"] if h else None, "wall_s": round(wall, 2),
+            "seconds_per_epoch": round(float(np.mean([e["seconds"] for e in h])), 2) if h else None,
+            "dataset": run.source, "dataset_hash": run.dhash, "n_train": run.n_train, "n_val": run.n_val,
+            "device": str(run.device), "n_parameters": n_par, "steps": prog.steps, "select": run.select}
 
 
 def chained_history(tr: dict) -> list[dict]:
@@ -383,24 +476,28 @@ def _add_previous(cfg: dict, previous: dict | None) -> None:
     tr["wall_s_total"] = round((previous["wall_s"] or 0) + tr["wall_s"], 2)
 
 
-def _extra(kind, source, dhash, done, epochs, best_epoch, history, wall, batch_size, lr, seed, dev,
-           command, n_train, n_val, max_batches) -> dict:
+def _extra(run: Run, prog: Progress, wall: float) -> dict:
     """The ``extra`` block of the checkpoint JSON: where the weights came from."""
-    best = history[best_epoch - 1] if best_epoch >= 1 else history[-1]
-    return {"dataset": {"source": source, "sha256": dhash, "n_train": n_train, "n_val": n_val,
+    history = prog.history
+    best = history[prog.best_epoch - 1] if prog.best_epoch >= 1 else history[-1]
+    return {"dataset": {"source": run.source, "sha256": run.dhash, "n_train": run.n_train, "n_val": run.n_val,
                         "split": {"by": "episode", "val_frac": VAL_FRAC, "seed": SPLIT_SEED}},
-            "normalization": {"source": "training split", "n": n_train},
-            "training": {"kind": kind, "epochs_done": done, "epochs_planned": epochs,
-                         "best_epoch": best_epoch, "batch_size": batch_size, "lr": lr,
+            "normalization": {"source": "training split", "n": run.n_train},
+            "training": {"kind": run.kind, "epochs_done": len(history), "epochs_planned": run.epochs,
+                         "best_epoch": prog.best_epoch, "batch_size": run.batch_size, "lr": run.lr,
                          "lr_schedule": f"cosine to {LR_FLOOR:g} x lr", "optimizer": "Adam",
-                         "seed": seed, "device": str(dev), "max_batches": max_batches,
+                         "seed": run.seed, "device": str(run.device), "max_batches": run.max_batches,
+                         "selection": {"by": run.select, "closed_loop_every": run.closed_loop_every,
+                                       "closed_loop_cases": run.closed_loop_cases, "patience": run.patience},
                          "wall_s": round(wall, 2),
                          "seconds_per_epoch": round(float(np.mean([h["seconds"] for h in history])), 2),
                          "best_train": best["train"], "best_val": best["val"],
                          "final_train": history[-1]["train"], "final_val": history[-1]["val"],
                          "history": [{"epoch": h["epoch"], "train_total": h["train"]["total"],
-                                      "val_total": h["val"]["total"]} for h in history],
-                         "command": command or " ".join(["python -m pierflow"] + sys.argv[1:])}}
+                                      "val_total": h["val"]["total"],
+                                      **{k: v for k, v in h["val"].items() if k.startswith(("cl_", "x0_t"))}}
+                                     for h in history],
+                         "command": run.command or " ".join(["python -m pierflow"] + sys.argv[1:])}}
 
 
 # ----------------------------------------------------------------------------------------
@@ -425,6 +522,12 @@ def add_cli(sub) -> None:
     p.add_argument("--init-from", default=None, help="start from this checkpoint's weights (warm restart)")
     p.add_argument("--time-budget-min", type=float, default=None,
                    help="fix the number of epochs after the first so that training fits this many minutes")
+    p.add_argument("--select", choices=SELECT, default=None,
+                   help="checkpoint selection (default: closed-loop for ddpm when --closed-loop-every is set, else val)")
+    p.add_argument("--closed-loop-every", type=int, default=0,
+                   help="run the closed-loop score on validation-family cases every N epochs (0: never)")
+    p.add_argument("--closed-loop-cases", type=int, default=200, help="validation-family cases of that score")
+    p.add_argument("--patience", type=int, default=None, help="stop after N epochs without a better score")
     p.set_defaults(func=_cli)
 
 
@@ -439,6 +542,12 @@ def _command_line(args, data) -> str:
         cmd += f" --time-budget-min {args.time_budget_min:g}"
     if args.init_from:
         cmd += f" --init-from {args.init_from}"
+    if args.select:
+        cmd += f" --select {args.select}"
+    if args.closed_loop_every:
+        cmd += f" --closed-loop-every {args.closed_loop_every} --closed-loop-cases {args.closed_loop_cases}"
+    if args.patience:
+        cmd += f" --patience {args.patience}"
     return cmd + (" --resume" if args.resume else "")
 
 
@@ -451,7 +560,8 @@ def _cli(args) -> int:
                     seed=args.seed, device=args.device, resume=args.resume, progress=not args.no_progress,
                     max_batches=args.max_batches, keep_resume=args.keep_resume,
                     time_budget_s=args.time_budget_min * 60 if args.time_budget_min else None,
-                    init_from=args.init_from,
+                    init_from=args.init_from, select=args.select, closed_loop_every=args.closed_loop_every,
+                    closed_loop_cases=args.closed_loop_cases, patience=args.patience,
                     command=_command_line(args, data))
     fv = summary["final_val"] or {}
     print(f"{args.model}: {summary['epochs']} epochs in {summary['wall_s']:.0f} s "

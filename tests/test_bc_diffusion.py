@@ -17,15 +17,15 @@ torch.set_num_threads(1)
 diffusers = pytest.importorskip("diffusers")
 
 
-def _ddpm_ref(**kw):
+def _ddpm_ref(prediction_type="epsilon", **kw):
     return diffusers.DDPMScheduler(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2",
-                                   clip_sample=True, clip_sample_range=10.0, prediction_type="epsilon",
+                                   clip_sample=True, clip_sample_range=10.0, prediction_type=prediction_type,
                                    variance_type="fixed_small", **kw)
 
 
-def _ddim_ref(clip=10.0):
+def _ddim_ref(clip=10.0, prediction_type="epsilon"):
     return diffusers.DDIMScheduler(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2",
-                                   clip_sample=True, clip_sample_range=clip, prediction_type="epsilon",
+                                   clip_sample=True, clip_sample_range=clip, prediction_type=prediction_type,
                                    set_alpha_to_one=True, steps_offset=0, timestep_spacing="leading")
 
 
@@ -51,31 +51,33 @@ def test_timesteps_match_diffusers():
     assert diffusion.timesteps(100, 8).tolist() == ddim.timesteps.tolist() == list(range(84, -1, -12))
 
 
+@pytest.mark.parametrize("pred", ["epsilon", "sample"])
 @pytest.mark.parametrize("t,clip", [(84, 10.0), (36, 10.0), (0, 10.0), (84, 1.0), (12, 1.0)])
-def test_one_ddim_step_matches_diffusers(t, clip):
-    ref = _ddim_ref(clip)
+def test_one_ddim_step_matches_diffusers(t, clip, pred):
+    ref = _ddim_ref(clip, pred)
     ref.set_timesteps(8)
     g = torch.Generator().manual_seed(t)
     x = 4.0 * torch.randn(5, CHUNK_DIM, generator=g)
-    eps = torch.randn(5, CHUNK_DIM, generator=g)
-    want = ref.step(eps, t, x, eta=0.0).prev_sample
+    out = torch.randn(5, CHUNK_DIM, generator=g) * (0.7 * clip if pred == "sample" else 1.0)
+    want = ref.step(out, t, x, eta=0.0).prev_sample
     c = diffusion.ddim_coefficients(diffusion.make_schedule(100)["alphas_cumprod"], t, t - 12)
-    got, x0 = diffusion.ddim_step(x, eps, c, clip=clip)
+    got, x0 = diffusion.ddim_step(x, out, c, clip=clip, prediction_type=pred)
     assert torch.allclose(got, want, atol=1e-4, rtol=1e-5)
     assert float(x0.abs().max()) <= clip
 
 
+@pytest.mark.parametrize("pred", ["epsilon", "sample"])
 @pytest.mark.parametrize("t", [99, 50, 1, 0])
-def test_one_ddpm_step_matches_diffusers(t):
-    ref = _ddpm_ref()
+def test_one_ddpm_step_matches_diffusers(t, pred):
+    ref = _ddpm_ref(pred)
     ref.set_timesteps(100)
     g = torch.Generator().manual_seed(100 + t)
     x = 3.0 * torch.randn(4, CHUNK_DIM, generator=g)
-    eps = torch.randn(4, CHUNK_DIM, generator=g)
-    want = ref.step(eps, t, x, generator=torch.Generator().manual_seed(7)).prev_sample
+    out = torch.randn(4, CHUNK_DIM, generator=g) * (5.0 if pred == "sample" else 1.0)
+    want = ref.step(out, t, x, generator=torch.Generator().manual_seed(7)).prev_sample
     noise = torch.randn(4, CHUNK_DIM, generator=torch.Generator().manual_seed(7))   # what diffusers drew
     c = diffusion.ddpm_coefficients(diffusion.make_schedule(100)["alphas_cumprod"], t, t - 1)
-    got, _ = diffusion.ddpm_step(x, eps, c, clip=10.0, noise=noise)
+    got, _ = diffusion.ddpm_step(x, out, c, clip=10.0, noise=noise, prediction_type=pred)
     assert torch.allclose(got, want, atol=1e-4, rtol=1e-5)
 
 
@@ -95,10 +97,11 @@ def test_exact_epsilon_denoises_a_point_mass(method):
     assert torch.allclose(x, mu.expand(3, -1), atol=1e-3)
 
 
-def test_fast_denoise_equals_the_plain_network_loop():
+@pytest.mark.parametrize("pred", ["sample", "epsilon"])
+def test_fast_denoise_equals_the_plain_network_loop(pred):
     """``denoise`` (normalise once, precomputed phi) gives what net.forward + the steps give."""
     torch.manual_seed(0)
-    model = DiffusionPolicy()
+    model = DiffusionPolicy(prediction_type=pred)
     obs = torch.randn(3, 24)
     model.net.normalizer.fit(torch.randn(100, 24) * 2 + 1)
     bank = diffusion.noise_bank(8, seed=3)
@@ -107,7 +110,7 @@ def test_fast_denoise_equals_the_plain_network_loop():
     for c in model.sampler("ddim"):
         with torch.no_grad():
             eps = model.net(obs, x, torch.full((3,), c["t"] / 100.0))
-        x, _ = diffusion.ddim_step(x, eps, c, model.clip)
+        x, _ = diffusion.ddim_step(x, eps, c, model.clip, prediction_type=pred)
     assert torch.allclose(fast, x, atol=1e-4)
 
 
@@ -145,7 +148,7 @@ def test_bc_loss_is_mse_on_the_scaled_chunk_and_it_fits():
 
 def test_ddpm_loss_is_the_noise_regression_and_it_learns():
     torch.manual_seed(0)
-    model = DiffusionPolicy(hidden=128)
+    model = DiffusionPolicy(hidden=128, prediction_type="epsilon")
     obs, actions = _toy_data()
     model.net.normalizer.fit(obs)
     t = torch.randint(0, 100, (64,))
@@ -165,6 +168,39 @@ def test_ddpm_loss_is_the_noise_regression_and_it_learns():
         opt.step()
         losses.append(terms["total"])
     assert np.mean(losses[-20:]) < 0.7 * np.mean(losses[:20])   # noise regression has a floor
+
+
+def test_x0_loss_is_the_sample_regression_and_x0_error_matches_it():
+    torch.manual_seed(0)
+    model = DiffusionPolicy(hidden=128)            # prediction_type "sample" by default
+    assert model.prediction_type == "sample" and model.config()["prediction_type"] == "sample"
+    obs, actions = _toy_data()
+    model.net.normalizer.fit(obs)
+    t = torch.full((64,), 84)
+    noise = torch.randn(64, CHUNK_DIM)
+    loss, terms = model.compute_loss(obs, actions, t=t, noise=noise)
+    x0 = model.gamma_scale * actions.reshape(64, -1)
+    abar = float(model.alphas_cumprod[84])
+    x_t = math.sqrt(abar) * x0 + math.sqrt(1 - abar) * noise
+    with torch.no_grad():
+        out = model.net(obs, x_t, t / 100.0)
+    assert "x0" in terms and float(loss.detach()) == pytest.approx(float(torch.mean((out - x0) ** 2)), rel=1e-5)
+    # the one-step x0 error is the same regression with x0_hat clipped, in unscaled units
+    err = model.x0_error(obs, actions, 84, noise=noise)
+    assert err == pytest.approx(float(torch.mean((out.clamp(-model.clip, model.clip) - x0) ** 2)), rel=1e-4)
+
+
+def test_old_checkpoints_without_prediction_type_load_as_epsilon(tmp_path):
+    import json
+    model = DiffusionPolicy(hidden=16, prediction_type="epsilon")
+    save_checkpoint(tmp_path / "old", model)
+    cfg = json.loads((tmp_path / "old.json").read_text())
+    del cfg["model"]["prediction_type"]              # as written before x0-prediction existed
+    (tmp_path / "old.json").write_text(json.dumps(cfg))
+    loaded, _ = load_checkpoint(tmp_path / "old", expect_kind="ddpm")
+    assert loaded.prediction_type == "epsilon"
+    with pytest.raises(ValueError, match="prediction_type"):
+        DiffusionPolicy(prediction_type="v_prediction")
 
 
 # ----------------------------------------------------------------------------------------
@@ -248,6 +284,16 @@ def test_reference_checkpoints_load_when_shipped():
         ctrl = pierflow.load_controller(name)
         chunk = ctrl.plan(_random_views(1)[0]).chunk
         assert np.all(np.isfinite(chunk))
+
+
+def test_the_epsilon_checkpoint_stays_selectable_for_chapter_07():
+    from pierflow.config import DATA_DIR
+    path = DATA_DIR / "checkpoints" / "ddpm-epsilon"
+    if not path.with_suffix(".json").exists():
+        pytest.skip("data/checkpoints/ddpm-epsilon not shipped")
+    ctrl = pierflow.load_controller("ddim", checkpoint=path)
+    assert ctrl.model.prediction_type == "epsilon"
+    assert np.all(np.isfinite(ctrl.plan(_random_views(1)[0]).chunk))
 
 
 def test_fresh_noise_option_is_seeded_and_differs_from_the_bank(ckpts):

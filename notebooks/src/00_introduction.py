@@ -1,76 +1,103 @@
-from nbgen import write
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
 
-write(__file__, [
-("md", r"""
-# 00 · Introduction: a robot, a goal, and obstacles that move
+# %% [markdown]
+# # 00 · Introduction: a robot, a goal, and obstacles that move
+#
+# This book rebuilds **PIER-Flow** (*Physics-Informed Efficient Rectified Flow for Real-Time Mobile
+# Robot Navigation*) from the ground up, in small runnable pieces.  Every chapter is a thin layer
+# over the `pierflow` package: the code you call here is the code the benchmark runs.
+#
+# **The problem.** A mecanum (omnidirectional) robot starts near the origin and must reach a goal
+# 3 m away in *x* and *y* while three obstacles cross its path.  At every instant it must choose a
+# body-frame velocity command $\mathbf u = [v_x, v_y, \omega]$.
+#
+# **The expert** is a model predictive controller (Eq. 1): it solves a small nonlinear program with
+# the robot kinematics and one collision constraint per obstacle at each step.  It is good, but an
+# optimisation per step is slow and its solve time varies.
+#
+# **PIER-Flow** distils that expert into a generative policy: given the 24-number observation
+# $\mathbf S_t$, it produces a whole 1-second *action chunk* (20 commands) with **one** Euler step of a
+# rectified flow, for a few latent candidates in parallel, keeps the candidate that is feasible over the
+# next two commands, and executes those while the next plan is computed.
 
-This book rebuilds **PIER-Flow** (*Physics-Informed Efficient Rectified Flow for Real-Time Mobile
-Robot Navigation*) from the ground up, in small runnable pieces.  Every chapter is a thin layer
-over the `pierflow` package: the code you call here is the code the benchmark runs.
+# %%
+# pierflow: the shared header of every chapter
+# %matplotlib inline
+import numpy as np
+import matplotlib.pyplot as plt
+import pierflow
+from pierflow import book
+book.setup()
 
-**The problem.** A mecanum (omnidirectional) robot starts near the origin and must reach a goal
-3 m away in *x* and *y* while three obstacles cross its path.  At every instant it must choose a
-body-frame velocity command $\mathbf u = [v_x, v_y, \omega]$.
+# %% [markdown]
+# ## The pipeline, and the map of the book
+#
+# ```
+# scenarios ──> sim (chassis state) ──> observation S_t (24) ──> controller ──> chunk A (H×3)
+#                    ^                                              │
+#                    └──────── action-chunk executor (E steps) <────┘
+# ```
+#
+# | chapter | what you build and see |
+# |---|---|
+# | 00 introduction | this map, and a check that your environment works |
+# | 01 kinematics and simulator | Eq. 2, the chassis lag, the scenario family, the observation $\mathbf S_t$ |
+# | 02 MPC expert | Eq. 1 in CasADi, warm starts, solve times |
+# | 03 expert demonstrations | collecting the dataset; multimodality in the expert's choices |
+# | 04 rectified flow | flow matching on a 2-D toy: straight paths, one step versus many |
+# | 05 physics-informed training | the kinematic rollout loss (Eq. 8-9), training, the reference policy |
+# | 06 parallel sampling and selection | the latent bank, $M$ candidates, the feasibility selector (Eq. 10) |
+# | 07 baselines | CBF-QP, BC-MLP, DDPM-100, DDIM-8 behind the same interface |
+# | 08 benchmark | Table II on 2000 held-out cases |
+# | 09 ablations | integration steps, the physics loss, candidates, the selector |
+# | 10 edge deployment | asynchronous chunking, LiDAR perception, latency as dead time, meshcat |
 
-**The expert** is a model predictive controller (Eq. 1): it solves a small nonlinear program with
-the robot kinematics and one collision constraint per obstacle at each step.  It is good, but an
-optimisation per step is slow and its solve time varies.
+# %% [markdown]
+# ## Environment check
+# Which versions are installed, whether quick mode is on, and how many threads torch uses.
 
-**PIER-Flow** distils that expert into a generative policy: given the 24-number observation
-$\mathbf S_t$, it produces a whole 1-second *action chunk* (20 commands) with **one** Euler step of a
-rectified flow, for a few latent candidates in parallel, keeps the candidate that is feasible over the
-next two commands, and executes those while the next plan is computed.
-"""),
-("md", r"""
-## The pipeline, and the map of the book
+# %%
+book.environment_report()
 
-```
-scenarios ──> sim (chassis state) ──> observation S_t (24) ──> controller ──> chunk A (H×3)
-                   ^                                              │
-                   └──────── action-chunk executor (E steps) <────┘
-```
+# %% [markdown]
+# ## A first look
+#
+# One scenario from the evaluation family, and what happens to a controller that simply drives at the
+# goal and ignores the obstacles.
 
-| chapter | what you build and see |
-|---|---|
-| 00 introduction | this map, and a check that your environment works |
-| 01 kinematics and simulator | Eq. 2, the chassis lag, the scenario family, the observation $\mathbf S_t$ |
-| 02 MPC expert | Eq. 1 in CasADi, warm starts, solve times |
-| 03 expert demonstrations | collecting the dataset; multimodality in the expert's choices |
-| 04 rectified flow | flow matching on a 2-D toy: straight paths, one step versus many |
-| 05 physics-informed training | the kinematic rollout loss (Eq. 8-9), training, the reference policy |
-| 06 parallel sampling and selection | the latent bank, $M$ candidates, the feasibility selector (Eq. 10) |
-| 07 baselines | CBF-QP, BC-MLP, DDPM-100, DDIM-8 behind the same interface |
-| 08 benchmark | Table II on 2000 held-out cases |
-| 09 ablations | integration steps, the physics loss, candidates, the selector |
-| 10 edge deployment | asynchronous chunking, LiDAR perception, latency as dead time, meshcat |
-"""),
-("md", "## Environment check\nWhich versions are installed, whether quick mode is on, and how many threads torch uses."),
-("code", "book.environment_report()"),
-("md", r"""
-## A first look
-
-One scenario from the evaluation family, and what happens to a controller that simply drives at the
-goal and ignores the obstacles.
-"""),
-("code", """from pierflow import scenarios, sim, viz
+# %%
+from pierflow import scenarios, sim, viz
 from pierflow.controller import GoToGoal
 
 case = scenarios.sample(3, "eval")
 result = sim.run_episode(case, GoToGoal())
 viz.draw_episode(case, result)
-print(result.outcome, f"after {result.time_s:.2f} s, min clearance {result.min_clearance_m:.3f} m")"""),
-("code", """from collections import Counter
+print(result.outcome, f"after {result.time_s:.2f} s, min clearance {result.min_clearance_m:.3f} m")
+
+# %%
+from collections import Counter
 outcomes = Counter(r.outcome for r in sim.run_batch(scenarios.suite("eval", book.scale(500, 100)), GoToGoal()))
-outcomes"""),
-("md", r"""
-Most straight-line runs end in a collision: the obstacles are placed to cross the corridor.  The rest
-of the book is about doing better, and doing it fast.
+outcomes
 
-## Exercises
-
-1. Run `scenarios.sample(i, "eval")` for a few `i` and draw them with `viz.draw_scenario`.  Which
-   cases look hardest, and why?
-2. Change the `gain` of `GoToGoal` and rerun the batch.  Does driving slower help?
-3. Read `pierflow/config.py`.  Which constants come from the paper and which are our own choices?
-"""),
-])
+# %% [markdown]
+# Most straight-line runs end in a collision: the obstacles are placed to cross the corridor.  The rest
+# of the book is about doing better, and doing it fast.
+#
+# ## Exercises
+#
+# 1. Run `scenarios.sample(i, "eval")` for a few `i` and draw them with `viz.draw_scenario`.  Which
+#    cases look hardest, and why?
+# 2. Change the `gain` of `GoToGoal` and rerun the batch.  Does driving slower help?
+# 3. Read `pierflow/config.py`.  Which constants come from the paper and which are our own choices?

@@ -1,120 +1,158 @@
-from nbgen import write
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
 
-write(__file__, [
-("md", r"""
-# 01 · Kinematics and the simulator
+# %% [markdown]
+# # 01 · Kinematics and the simulator
+#
+# A mecanum robot can move in any direction without turning.  Its state is
+# $\mathbf x = [p_x, p_y, \theta, v_x, v_y, \omega]$ (pose in the world, velocity in the **body** frame),
+# its command $\mathbf u = [v_x^c, v_y^c, \omega^c]$, also in the body frame.  This chapter builds the
+# three things every later chapter stands on: the kinematic rollout (Eq. 2), the simulated chassis,
+# and the observation $\mathbf S_t$ (Eq. 3).
 
-A mecanum robot can move in any direction without turning.  Its state is
-$\mathbf x = [p_x, p_y, \theta, v_x, v_y, \omega]$ (pose in the world, velocity in the **body** frame),
-its command $\mathbf u = [v_x^c, v_y^c, \omega^c]$, also in the body frame.  This chapter builds the
-three things every later chapter stands on: the kinematic rollout (Eq. 2), the simulated chassis,
-and the observation $\mathbf S_t$ (Eq. 3).
-"""),
-("md", r"""
-## Eq. 2: rolling a chunk out
+# %%
+# pierflow: the shared header of every chapter
+# %matplotlib inline
+import numpy as np
+import matplotlib.pyplot as plt
+import pierflow
+from pierflow import book
+book.setup()
 
-$$x_{h+1} = x_h + (v_{x,h}\cos\theta_h - v_{y,h}\sin\theta_h)\,\Delta t,\quad
-  y_{h+1} = y_h + (v_{x,h}\sin\theta_h + v_{y,h}\cos\theta_h)\,\Delta t,\quad
-  \theta_{h+1} = \theta_h + \omega_h\Delta t$$
+# %% [markdown]
+# ## Eq. 2: rolling a chunk out
+#
+# $$x_{h+1} = x_h + (v_{x,h}\cos\theta_h - v_{y,h}\sin\theta_h)\,\Delta t,\quad
+#   y_{h+1} = y_h + (v_{x,h}\sin\theta_h + v_{y,h}\cos\theta_h)\,\Delta t,\quad
+#   \theta_{h+1} = \theta_h + \omega_h\Delta t$$
+#
+# `pierflow.kinematics.rollout(actions, dt=0.05, pose0=None)` applies this to a whole chunk
+# `(..., H, 3)` at once, with cumulative sums instead of a Python loop, for numpy arrays and torch
+# tensors alike, and differentiably (chapter 05 back-propagates through it).
 
-`pierflow.kinematics.rollout(actions, dt=0.05, pose0=None)` applies this to a whole chunk
-`(..., H, 3)` at once, with cumulative sums instead of a Python loop, for numpy arrays and torch
-tensors alike, and differentiably (chapter 05 back-propagates through it).
-"""),
-("code", """from pierflow import kinematics, viz
+# %%
+from pierflow import kinematics, viz
 from pierflow.config import H, DT
 t = np.arange(H) * DT
 chunks = {
     "straight, $v_x$ = 1": np.tile([1.0, 0.0, 0.0], (H, 1)),
     "sideways, $v_y$ = 0.8": np.tile([0.0, 0.8, 0.0], (H, 1)),
-    "turning, $\\\\omega$ = 2": np.tile([1.0, 0.0, 2.0], (H, 1)),
+    "turning, $\\omega$ = 2": np.tile([1.0, 0.0, 2.0], (H, 1)),
     "diagonal then brake": np.c_[np.linspace(1, 0, H), np.linspace(1, 0, H), np.zeros(H)],
 }
 ax = None
 for (name, a), c in zip(chunks.items(), ["C0", "C1", "C2", "C3"]):
     ax = viz.draw_chunk(a, [0, 0, 0], ax=ax, color=c, label=name)
-viz.draw_robot([0, 0, 0], ax); ax.legend(fontsize=8); ax.set_title("four 1-s chunks from the origin (H = 20)")"""),
-("code", """import torch
+viz.draw_robot([0, 0, 0], ax); ax.legend(fontsize=8); ax.set_title("four 1-s chunks from the origin (H = 20)")
+
+# %%
+import torch
 a = torch.zeros(1, H, 3, requires_grad=True)
 end = kinematics.rollout(a + torch.tensor([1.0, 0.0, 0.5]))[0, -1]
 end[1].backward()                                  # how does the final y depend on each command?
-print("d y_H / d omega_h for h = 0..4:", a.grad[0, :5, 2].numpy().round(4))"""),
-("md", r"""
-Early yaw-rate commands move the end point most: they rotate every later step.  That is the lever the
-physics-informed loss of chapter 05 uses.
+print("d y_H / d omega_h for h = 0..4:", a.grad[0, :5, 2].numpy().round(4))
 
-## The chassis: a first-order lag
+# %% [markdown]
+# Early yaw-rate commands move the end point most: they rotate every later step.  That is the lever the
+# physics-informed loss of chapter 05 uses.
+#
+# ## The chassis: a first-order lag
+#
+# A real chassis does not jump to the commanded velocity.  Our simulator saturates commands at the
+# chassis limits ($|v_x|, |v_y| \le 1$ m/s, $|\omega| \le 1$ rad/s) and lets the body velocity follow
+# the command with time constant $\tau = 0.1$ s, discretised exactly:
+# $\mathbf v \leftarrow \mathbf v + (1 - e^{-\Delta t/\tau})(\mathbf u - \mathbf v)$.
+# This is why the scenarios randomise the initial velocity: the robot may start drifting the wrong way.
 
-A real chassis does not jump to the commanded velocity.  Our simulator saturates commands at the
-chassis limits ($|v_x|, |v_y| \le 1$ m/s, $|\omega| \le 1$ rad/s) and lets the body velocity follow
-the command with time constant $\tau = 0.1$ s, discretised exactly:
-$\mathbf v \leftarrow \mathbf v + (1 - e^{-\Delta t/\tau})(\mathbf u - \mathbf v)$.
-This is why the scenarios randomise the initial velocity: the robot may start drifting the wrong way.
-"""),
-("code", "viz.plot_step_response();"),
-("md", r"""
-## The scenario family (Sec. V-A)
+# %%
+viz.plot_step_response();
 
-Robot start uniform within ±0.2 m of the origin at heading π/4 with random body velocities
-(≤ 0.5 m/s per axis); goal (3, 3); three obstacles (radius 0.2–0.3 m) along the corridor with lateral
-offsets, crossing it at up to 1 m/s.  Training, validation and evaluation cases come from disjoint seed
-ranges.  Dashed circles are the MPC's inflated safety discs ($R_{rob} + R_{obs} + 0.2$ m).
-"""),
-("code", """from pierflow import scenarios
-viz.draw_scenario_grid(scenarios.suite("eval", 6));"""),
-("code", """import json
+# %% [markdown]
+# ## The scenario family (Sec. V-A)
+#
+# Robot start uniform within ±0.2 m of the origin at heading π/4 with random body velocities
+# (≤ 0.5 m/s per axis); goal (3, 3); three obstacles (radius 0.2–0.3 m) along the corridor with lateral
+# offsets, crossing it at up to 1 m/s.  Training, validation and evaluation cases come from disjoint seed
+# ranges.  Dashed circles are the MPC's inflated safety discs ($R_{rob} + R_{obs} + 0.2$ m).
+
+# %%
+from pierflow import scenarios
+viz.draw_scenario_grid(scenarios.suite("eval", 6));
+
+# %%
+import json
 case = scenarios.sample(0, "eval")
-print(json.dumps(case.to_dict(), indent=1)[:420], "...")"""),
-("md", r"""
-Scenario files use this JSON format (`scenarios.save` / `scenarios.load`); a malformed file is refused
-with a message naming the scenario and the field:
-"""),
-("code", """bad = case.to_dict(); bad["obstacles"][0]["radius"] = -0.1
+print(json.dumps(case.to_dict(), indent=1)[:420], "...")
+
+# %% [markdown]
+# Scenario files use this JSON format (`scenarios.save` / `scenarios.load`); a malformed file is refused
+# with a message naming the scenario and the field:
+
+# %%
+bad = case.to_dict(); bad["obstacles"][0]["radius"] = -0.1
 try:
     scenarios.from_dict({"version": 1, "scenarios": [bad]})
 except scenarios.ScenarioError as err:
-    print("refused:", err)"""),
-("md", r"""
-## The observation $\mathbf S_t$ (Eq. 3)
+    print("refused:", err)
 
-Twenty-four numbers, all egocentric: the goal's distance and bearing (3), the body velocity (3), five
-numbers for each of the $K = 3$ most threatening obstacles (surface distance, bearing, relative velocity
-in the body frame), and the previous command (3).  "Most threatening" is our rule: smallest predicted
-closest-approach distance within the next second.  Because everything is in the body frame, rotating
-the whole world changes nothing in $\mathbf S_t$.
-"""),
-("code", """from pierflow.controller import View
+# %% [markdown]
+# ## The observation $\mathbf S_t$ (Eq. 3)
+#
+# Twenty-four numbers, all egocentric: the goal's distance and bearing (3), the body velocity (3), five
+# numbers for each of the $K = 3$ most threatening obstacles (surface distance, bearing, relative velocity
+# in the body frame), and the previous command (3).  "Most threatening" is our rule: smallest predicted
+# closest-approach distance within the next second.  Because everything is in the body frame, rotating
+# the whole world changes nothing in $\mathbf S_t$.
+
+# %%
+from pierflow.controller import View
 view = View.from_world(0.0, case.start, case.goal, case.obstacles, u_prev=[0.3, 0.1, 0.0])
 fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.5))
 viz.draw_scenario(case, a1, title="world frame")
-viz.draw_observation(view, a2); fig.tight_layout()"""),
-("code", "viz.show_observation_vector(view.obs);"),
-("md", r"""
-## The simulator and its outcomes
+viz.draw_observation(view, a2); fig.tight_layout()
 
-`pierflow.sim` steps many episodes in lockstep.  Each episode ends with exactly one outcome:
-**collision** (the robot disk touches an obstacle disk at any time *during* a step — both move linearly
-over the step, and the closest approach is computed in closed form), **success** (within 0.1 m of the
-goal), or **timeout**.  The swept check matters: a fast obstacle can pass through the robot between
-two sampled instants.
-"""),
-("code", """from pierflow import sim
+# %%
+viz.show_observation_vector(view.obs);
+
+# %% [markdown]
+# ## The simulator and its outcomes
+#
+# `pierflow.sim` steps many episodes in lockstep.  Each episode ends with exactly one outcome:
+# **collision** (the robot disk touches an obstacle disk at any time *during* a step — both move linearly
+# over the step, and the closest approach is computed in closed form), **success** (within 0.1 m of the
+# goal), or **timeout**.  The swept check matters: a fast obstacle can pass through the robot between
+# two sampled instants.
+
+# %%
+from pierflow import sim
 p0, p1, q0, q1 = np.array([0.0, 0.0]), np.array([0.0, 0.05]), np.array([-0.6, 0.0]), np.array([0.6, 0.0])
 print("centre distance at the end of the step:", np.linalg.norm(p1 - q1).round(3),
-      "  closest during the step:", sim.swept_min_distance(p0, p1, q0, q1).round(3))"""),
-("code", """from pierflow.controller import GoToGoal
+      "  closest during the step:", sim.swept_min_distance(p0, p1, q0, q1).round(3))
+
+# %%
+from pierflow.controller import GoToGoal
 result = sim.run_episode(case, GoToGoal())
 viz.draw_episode(case, result);
-print(result.row("goal"))"""),
-("md", r"""
-## Exercises
+print(result.row("goal"))
 
-1. Show with `kinematics.rollout` that a chunk with constant $v_y$ and $\omega \ne 0$ traces a circle.
-   What is its radius?
-2. Set `TAU_V` to 0.3 s (edit `pierflow/config.py` in a copy) and replot the step response.  How many
-   steps until the robot reaches 95 % of the command?
-3. Build a world with five obstacles and check which three `observe` keeps.  Construct a case where the
-   nearest obstacle is *not* the most threatening.
-4. Write a scenario file by hand with one static obstacle on the straight line and run `GoToGoal` on it.
-"""),
-])
+# %% [markdown]
+# ## Exercises
+#
+# 1. Show with `kinematics.rollout` that a chunk with constant $v_y$ and $\omega \ne 0$ traces a circle.
+#    What is its radius?
+# 2. Set `TAU_V` to 0.3 s (edit `pierflow/config.py` in a copy) and replot the step response.  How many
+#    steps until the robot reaches 95 % of the command?
+# 3. Build a world with five obstacles and check which three `observe` keeps.  Construct a case where the
+#    nearest obstacle is *not* the most threatening.
+# 4. Write a scenario file by hand with one static obstacle on the straight line and run `GoToGoal` on it.

@@ -1,91 +1,120 @@
-from nbgen import write
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
 
-write(__file__, [
-("md", r"""
-# 02 · The MPC expert
+# %% [markdown]
+# # 02 · The MPC expert
+#
+# PIER-Flow learns from an expert: a model-predictive controller that, at every control step, solves a
+# finite-horizon nonlinear program (Eq. 1 of the paper) and executes the first command of the optimal
+# plan.  This chapter writes the program out, builds it once in CasADi, solves it warm-started with the
+# structure-exploiting interior-point solver `fatrop`, and looks at what the solve costs — and what
+# happens without a warm start.
 
-PIER-Flow learns from an expert: a model-predictive controller that, at every control step, solves a
-finite-horizon nonlinear program (Eq. 1 of the paper) and executes the first command of the optimal
-plan.  This chapter writes the program out, builds it once in CasADi, solves it warm-started with the
-structure-exploiting interior-point solver `fatrop`, and looks at what the solve costs — and what
-happens without a warm start.
-"""),
-("md", r"""
-## The NLP (Eq. 1), written out
+# %%
+# pierflow: the shared header of every chapter
+# %matplotlib inline
+import numpy as np
+import matplotlib.pyplot as plt
+import pierflow
+from pierflow import book
+book.setup()
 
-With horizon $N = 20$, $\Delta t = 0.05$ s, positions $\mathbf p_k$, body-frame commands
-$\mathbf u_k = [v_{x,k}, v_{y,k}]$ ($\omega^c = 0$: the expert never turns), $K = 3$ obstacles:
+# %% [markdown]
+# ## The NLP (Eq. 1), written out
+#
+# With horizon $N = 20$, $\Delta t = 0.05$ s, positions $\mathbf p_k$, body-frame commands
+# $\mathbf u_k = [v_{x,k}, v_{y,k}]$ ($\omega^c = 0$: the expert never turns), $K = 3$ obstacles:
+#
+# $$\min_{\mathbf U, \boldsymbol\epsilon}\;
+# \sum_{k=0}^{N-1}\Big[w_{goal}\|\mathbf p_k-\mathbf g\|^2 + w_u\|\mathbf u_k\|^2 + w_{\Delta u}\|\mathbf u_k-\mathbf u_{k-1}\|^2\Big]
+# + w_{term}\|\mathbf p_N-\mathbf g\|^2 + \sum_{j=1}^{K}\sum_{k=1}^{N}\Big[W_{col}\,\epsilon_{j,k}^2 + W_{lin}\,\epsilon_{j,k}\Big]$$
+#
+# subject to
+#
+# * the kinematics of Eq. 2: $\mathbf p_{k+1} = \mathbf p_k + R(\theta)\,\mathbf u_k\,\Delta t$ (with $\omega = 0$ the
+#   heading stays at the measured $\theta$, so this is *linear*);
+# * the chassis limits $-1 \le v_{x,k}, v_{y,k} \le 1$ m/s;
+# * one collision constraint per obstacle and step, against its constant-velocity prediction
+#   $\mathbf p^{(j)}_{obs,k} = \mathbf p^{(j)}_{obs,0} + k\Delta t\,\mathbf v^{(j)}_{obs}$:
+#   $\|\mathbf p_k-\mathbf p^{(j)}_{obs,k}\|^2 + \epsilon_{j,k} \ge (R_{rob} + R^{(j)}_{obs} + d_{safe})^2$, $\epsilon_{j,k}\ge 0$.
+#
+# The collision constraints are the only nonlinearity, and they are **non-convex**: the robot may pass
+# an obstacle on either side.  Which side the solver settles on depends on where it starts — this is
+# the multimodality that chapter 03 finds in the data and that a regression policy cannot represent.
+#
+# The slacks keep the problem feasible from *any* state (even inside a safety disc).  The paper
+# penalises $W_{col}\epsilon^2$; a quadratic penalty alone lets small violations through, so we add a
+# linear term $W_{lin}\epsilon$ that makes the penalty *exact*: whenever the constraints can be met,
+# $\epsilon = 0$.  The paper gives no weights; ours:
 
-$$\min_{\mathbf U, \boldsymbol\epsilon}\;
-\sum_{k=0}^{N-1}\Big[w_{goal}\|\mathbf p_k-\mathbf g\|^2 + w_u\|\mathbf u_k\|^2 + w_{\Delta u}\|\mathbf u_k-\mathbf u_{k-1}\|^2\Big]
-+ w_{term}\|\mathbf p_N-\mathbf g\|^2 + \sum_{j=1}^{K}\sum_{k=1}^{N}\Big[W_{col}\,\epsilon_{j,k}^2 + W_{lin}\,\epsilon_{j,k}\Big]$$
-
-subject to
-
-* the kinematics of Eq. 2: $\mathbf p_{k+1} = \mathbf p_k + R(\theta)\,\mathbf u_k\,\Delta t$ (with $\omega = 0$ the
-  heading stays at the measured $\theta$, so this is *linear*);
-* the chassis limits $-1 \le v_{x,k}, v_{y,k} \le 1$ m/s;
-* one collision constraint per obstacle and step, against its constant-velocity prediction
-  $\mathbf p^{(j)}_{obs,k} = \mathbf p^{(j)}_{obs,0} + k\Delta t\,\mathbf v^{(j)}_{obs}$:
-  $\|\mathbf p_k-\mathbf p^{(j)}_{obs,k}\|^2 + \epsilon_{j,k} \ge (R_{rob} + R^{(j)}_{obs} + d_{safe})^2$, $\epsilon_{j,k}\ge 0$.
-
-The collision constraints are the only nonlinearity, and they are **non-convex**: the robot may pass
-an obstacle on either side.  Which side the solver settles on depends on where it starts — this is
-the multimodality that chapter 03 finds in the data and that a regression policy cannot represent.
-
-The slacks keep the problem feasible from *any* state (even inside a safety disc).  The paper
-penalises $W_{col}\epsilon^2$; a quadratic penalty alone lets small violations through, so we add a
-linear term $W_{lin}\epsilon$ that makes the penalty *exact*: whenever the constraints can be met,
-$\epsilon = 0$.  The paper gives no weights; ours:
-"""),
-("code", """from pierflow import mpc, scenarios, viz, viz_expert
+# %%
+from pierflow import mpc, scenarios, viz, viz_expert
 print(mpc.WEIGHTS)
 ctl = mpc.make_controller()          # fatrop, warm-started, IPOPT as the rescue solver
-print(ctl, "-", ctl.nlp.nx, "decision variables,", ctl.nlp.ng, "constraints")"""),
-("md", r"""
-## Stage by stage: what `fatrop` needs
+print(ctl, "-", ctl.nlp.nx, "decision variables,", ctl.nlp.ng, "constraints")
 
-An interior-point method spends its time solving a linear system per iteration.  A general solver
-(IPOPT with a sparse factorisation) does not know that our problem is a *chain*: stage $k$ only talks
-to stage $k+1$.  `fatrop` solves it with a Riccati recursion, linear in $N$ — if it can see the chain.
-We therefore order the decision vector stage by stage, $[\mathbf z_0, \mathbf u_0, \boldsymbol\epsilon_0,
-\mathbf z_1, \ldots, \mathbf z_N]$, with stage state $\mathbf z_k = [\mathbf p_k, \mathbf u_{k-1}]$ (carrying the
-previous command makes the $\Delta u$ cost stage-local), and the constraints the same way: the gap
-$\mathbf z_{k+1} = F(\mathbf z_k, \mathbf u_k)$ first, then stage $k$'s path constraints.  The collision
-constraint on $\mathbf p_{k+1}$ is written through $\mathbf p_k + R\mathbf u_k\Delta t$ so that it belongs
-to stage $k$.  `structure_detection: auto` then finds:
-"""),
-("code", """case = scenarios.sample(3, "eval")
+# %% [markdown]
+# ## Stage by stage: what `fatrop` needs
+#
+# An interior-point method spends its time solving a linear system per iteration.  A general solver
+# (IPOPT with a sparse factorisation) does not know that our problem is a *chain*: stage $k$ only talks
+# to stage $k+1$.  `fatrop` solves it with a Riccati recursion, linear in $N$ — if it can see the chain.
+# We therefore order the decision vector stage by stage, $[\mathbf z_0, \mathbf u_0, \boldsymbol\epsilon_0,
+# \mathbf z_1, \ldots, \mathbf z_N]$, with stage state $\mathbf z_k = [\mathbf p_k, \mathbf u_{k-1}]$ (carrying the
+# previous command makes the $\Delta u$ cost stage-local), and the constraints the same way: the gap
+# $\mathbf z_{k+1} = F(\mathbf z_k, \mathbf u_k)$ first, then stage $k$'s path constraints.  The collision
+# constraint on $\mathbf p_{k+1}$ is written through $\mathbf p_k + R\mathbf u_k\Delta t$ so that it belongs
+# to stage $k$.  `structure_detection: auto` then finds:
+
+# %%
+case = scenarios.sample(3, "eval")
 pairs, result = mpc.run_recorded(case, ctl)
 st = ctl.nlp._fn[("warm", "fatrop")].stats()
 print("fatrop sees N =", st["N"], "stages;  states per stage", st["nx"][:3], "...;  controls", st["nu"][:3],
       "...;  path constraints", st["ng"][:3], "...")
-print("episode:", result.outcome, f"after {result.time_s:.2f} s, {len(pairs)} solves")"""),
-("md", r"""
-## One solve
+print("episode:", result.outcome, f"after {result.time_s:.2f} s, {len(pairs)} solves")
 
-The robot (blue) at about one second into the episode, the obstacles now (red) and where the NLP
-predicts them at steps $k = 5, 10, 15, 20$ (fading), each with its safety ring
-$R_{rob}+R_{obs}+d_{safe}$, and the predicted robot positions $\mathbf p_k$ with the robot disc at the
-same $k$.  Every numbered robot disc stays outside the ring with the same number.
-"""),
-("code", """view, plan = pairs[20]
+# %% [markdown]
+# ## One solve
+#
+# The robot (blue) at about one second into the episode, the obstacles now (red) and where the NLP
+# predicts them at steps $k = 5, 10, 15, 20$ (fading), each with its safety ring
+# $R_{rob}+R_{obs}+d_{safe}$, and the predicted robot positions $\mathbf p_k$ with the robot disc at the
+# same $k$.  Every numbered robot disc stays outside the ring with the same number.
+
+# %%
+view, plan = pairs[20]
 viz_expert.draw_mpc_plan(view, plan);
-print({k: plan.info[k] for k in ("status", "fallback", "iters", "solve_ms", "slack_max")})"""),
-("code", """viz.draw_episode(case, result, every=10);"""),
-("md", r"""
-## Warm start, and what happens without it
+print({k: plan.info[k] for k in ("status", "fallback", "iters", "solve_ms", "slack_max")})
 
-Built once, the NLP is re-solved every 50 ms with new parameters (robot state, goal, obstacles,
-previous command).  Consecutive problems are nearly the same, so the previous solution *shifted by one
-stage* (primal and dual, the last stage repeated) starts the solver next to the answer, and the
-interior-point barrier can start small (`mu_init` = 1e-4).  A **cold start** begins from a straight
-drive at the goal, pushed out of the obstacle discs.
+# %%
+viz.draw_episode(case, result, every=10);
 
-We replay the same recorded states with four solver settings.  (Timings are wall-clock on this machine,
-shared with other work; `python -m pierflow latency --controllers mpc` measures them properly.)
-"""),
-("code", """n_ep = book.scale(6, 2)
+# %% [markdown]
+# ## Warm start, and what happens without it
+#
+# Built once, the NLP is re-solved every 50 ms with new parameters (robot state, goal, obstacles,
+# previous command).  Consecutive problems are nearly the same, so the previous solution *shifted by one
+# stage* (primal and dual, the last stage repeated) starts the solver next to the answer, and the
+# interior-point barrier can start small (`mu_init` = 1e-4).  A **cold start** begins from a straight
+# drive at the goal, pushed out of the obstacle discs.
+#
+# We replay the same recorded states with four solver settings.  (Timings are wall-clock on this machine,
+# shared with other work; `python -m pierflow latency --controllers mpc` measures them properly.)
+
+# %%
+n_ep = book.scale(6, 2)
 episodes = [[v for v, _ in mpc.run_recorded(scenarios.sample(i, "eval"), ctl)[0]] for i in range(n_ep)]
 runs = {
     "fatrop, warm": mpc.replay(episodes, solver="fatrop", warm_start=True, explore=False),
@@ -94,40 +123,46 @@ runs = {
     "IPOPT, cold": mpc.replay(episodes, solver="ipopt", warm_start=False, explore=False),
 }
 print(viz_expert.solve_time_table({k: r["solve_ms"] for k, r in runs.items()}))
-print("mean iterations:", {k: round(float(np.mean(r["iters"])), 1) for k, r in runs.items()})"""),
-("code", """viz_expert.plot_solve_times({k: r["solve_ms"] for k, r in runs.items()});"""),
-("md", r"""
-A cold start needs about twice the iterations of a warm one, and an IPOPT iteration costs two to three
-times a `fatrop` iteration (a general sparse factorisation against a Riccati recursion).  Together
-that was about a factor of five between warm `fatrop` and cold IPOPT when this chapter was written
-(compare the table above); the paper reports 48 ms mean and 52 ms P95 for its MPC.  On a machine shared with other jobs the histograms are smeared to
-the right (a solve that loses its core for a time slice); `time.process_time` gives the CPU time
-alone, which is what `data/README.md` quotes next to the wall-clock latency.
+print("mean iterations:", {k: round(float(np.mean(r["iters"])), 1) for k, r in runs.items()})
 
-## Cross-check: the same first command from both solvers
+# %%
+viz_expert.plot_solve_times({k: r["solve_ms"] for k, r in runs.items()});
 
-`fatrop` and IPOPT solve the same NLP.  From the same cold guess they should reach the same local
-optimum, so their first commands agree up to the solver tolerance:
-"""),
-("code", """d = np.abs(runs["fatrop, cold"]["u0"] - runs["IPOPT, cold"]["u0"]).max(axis=1)
+# %% [markdown]
+# A cold start needs about twice the iterations of a warm one, and an IPOPT iteration costs two to three
+# times a `fatrop` iteration (a general sparse factorisation against a Riccati recursion).  Together
+# that was about a factor of five between warm `fatrop` and cold IPOPT when this chapter was written
+# (compare the table above); the paper reports 48 ms mean and 52 ms P95 for its MPC.  On a machine shared with other jobs the histograms are smeared to
+# the right (a solve that loses its core for a time slice); `time.process_time` gives the CPU time
+# alone, which is what `data/README.md` quotes next to the wall-clock latency.
+#
+# ## Cross-check: the same first command from both solvers
+#
+# `fatrop` and IPOPT solve the same NLP.  From the same cold guess they should reach the same local
+# optimum, so their first commands agree up to the solver tolerance:
+
+# %%
+d = np.abs(runs["fatrop, cold"]["u0"] - runs["IPOPT, cold"]["u0"]).max(axis=1)
 print(f"|u0(fatrop) - u0(IPOPT)|:  median {np.median(d):.1e}, 95th percentile {np.percentile(d, 95):.1e}, "
-      f"max {d.max():.2f} m/s  over {len(d)} states")"""),
-("md", r"""
-Where they disagree by more than a few mm/s, the two runs converged to *different local optima* — the
-other side of an obstacle.  Non-convexity again.
+      f"max {d.max():.2f} m/s  over {len(d)} states")
 
-## When the solver fails
+# %% [markdown]
+# Where they disagree by more than a few mm/s, the two runs converged to *different local optima* — the
+# other side of an obstacle.  Non-convexity again.
+#
+# ## When the solver fails
+#
+# The solver's own success flag is checked after every solve.  A failed warm start is retried cold by
+# IPOPT (the more robust of the two from a poor guess); if that fails too, the controller executes the
+# previous plan shifted by the steps that have passed (`fallback = "shifted"`), and when there is none,
+# it brakes (`fallback = "brake"`).  Starting *inside* a safety disc is not in itself a failure: the
+# slacks absorb the violation and the plan leads out (left).  But make the scene *exactly* symmetric —
+# robot, obstacle centre and goal on one line — and the interior-point iterates stay on the symmetry
+# axis, a saddle between "pass left" and "pass right": both solvers give up, and the controller brakes
+# (right).  An unbreakable tie is the extreme case of the non-convexity.
 
-The solver's own success flag is checked after every solve.  A failed warm start is retried cold by
-IPOPT (the more robust of the two from a poor guess); if that fails too, the controller executes the
-previous plan shifted by the steps that have passed (`fallback = "shifted"`), and when there is none,
-it brakes (`fallback = "brake"`).  Starting *inside* a safety disc is not in itself a failure: the
-slacks absorb the violation and the plan leads out (left).  But make the scene *exactly* symmetric —
-robot, obstacle centre and goal on one line — and the interior-point iterates stay on the symmetry
-axis, a saddle between "pass left" and "pass right": both solvers give up, and the controller brakes
-(right).  An unbreakable tie is the extreme case of the non-convexity.
-"""),
-("code", """from pierflow.controller import View
+# %%
+from pierflow.controller import View
 fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
 for ax, y_obs in zip(axes, (0.05, 0.0)):
     inside = View.from_world(0.0, [0, 0, 0, 0, 0, 0], [3, 0, 0], [[0.3, y_obs, 0.0, 0.0, 0.25]])
@@ -139,31 +174,32 @@ for ax, y_obs in zip(axes, (0.05, 0.0)):
     else:
         viz.draw_goal(inside.goal, ax); viz.draw_obstacles(inside.obstacles, ax); viz.draw_robot(inside.state, ax)
         ax.set_xlim(-1, 3.3); ax.set_ylim(-1.2, 1.2); ax.set_title(f"exactly symmetric: solver fails, {p.info['fallback']}")
-fig.tight_layout()"""),
-("md", r"""
-## The expert in closed loop
+fig.tight_layout()
 
-Success over a handful of evaluation cases (the full 200-case figure is in `data/README.md`):
-"""),
-("code", """from collections import Counter
+# %% [markdown]
+# ## The expert in closed loop
+#
+# Success over a handful of evaluation cases (the full 200-case figure is in `data/README.md`):
+
+# %%
+from collections import Counter
 from pierflow.sim import run_episode
 n_cases = book.scale(20, 3)
 results = [run_episode(c, ctl) for c in scenarios.suite("eval", n_cases)]
 print(Counter(r.outcome for r in results))
 lat = np.concatenate([r.latency_ms for r in results])
-print(f"plan latency: mean {lat.mean():.2f} ms, P95 {np.percentile(lat, 95):.2f} ms over {len(lat)} steps")"""),
-("md", r"""
-## Exercises
+print(f"plan latency: mean {lat.mean():.2f} ms, P95 {np.percentile(lat, 95):.2f} ms over {len(lat)} steps")
 
-1. Remove the linear slack term (`make_controller(weights={"W_lin": 0.0})`) and plot the largest slack of
-   each solve along an episode.  How deep does the robot cut into the safety rings?
-2. Shorten the horizon to $N = 10$ (`make_controller(N=10)`).  What happens to the success rate on 20
-   evaluation cases, and why?
-3. Replace the squared goal distance by its square root (a constant pull).  Where does the behaviour
-   change?
-4. Find a state where `fatrop` and IPOPT (both cold) return different first commands and draw both
-   plans.  Which side does each pass on, and which has the lower cost?
-5. The expert assumes commands take effect at once, but the chassis lags ($\tau$ = 0.1 s).  Add the lag
-   to the prediction model (state $\mathbf z_k$ gains the body velocity) and compare.
-"""),
-])
+# %% [markdown]
+# ## Exercises
+#
+# 1. Remove the linear slack term (`make_controller(weights={"W_lin": 0.0})`) and plot the largest slack of
+#    each solve along an episode.  How deep does the robot cut into the safety rings?
+# 2. Shorten the horizon to $N = 10$ (`make_controller(N=10)`).  What happens to the success rate on 20
+#    evaluation cases, and why?
+# 3. Replace the squared goal distance by its square root (a constant pull).  Where does the behaviour
+#    change?
+# 4. Find a state where `fatrop` and IPOPT (both cold) return different first commands and draw both
+#    plans.  Which side does each pass on, and which has the lower cost?
+# 5. The expert assumes commands take effect at once, but the chassis lags ($\tau$ = 0.1 s).  Add the lag
+#    to the prediction model (state $\mathbf z_k$ gains the body velocity) and compare.

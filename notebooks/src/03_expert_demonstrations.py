@@ -1,112 +1,146 @@
-from nbgen import write
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
 
-write(__file__, [
-("md", r"""
-# 03 · Expert demonstrations
+# %% [markdown]
+# # 03 · Expert demonstrations
+#
+# The policy of chapters 04–06 is trained on what the MPC expert of chapter 02 does.  This chapter
+# collects such demonstrations live, opens the shipped sample dataset, and looks for the property that
+# motivates a *generative* policy: in near-identical situations the expert sometimes passes an obstacle
+# on the left and sometimes on the right.
 
-The policy of chapters 04–06 is trained on what the MPC expert of chapter 02 does.  This chapter
-collects such demonstrations live, opens the shipped sample dataset, and looks for the property that
-motivates a *generative* policy: in near-identical situations the expert sometimes passes an obstacle
-on the left and sometimes on the right.
-"""),
-("md", r"""
-## The collection protocol (Sec. III-A, V-A)
+# %%
+# pierflow: the shared header of every chapter
+# %matplotlib inline
+import numpy as np
+import matplotlib.pyplot as plt
+import pierflow
+from pierflow import book
+book.setup()
 
-* Each episode is a member of the **training** scenario family (seed ranges disjoint from validation
-  and evaluation).
-* At **every control step** the MPC replans; the sample is the observation $\mathbf S_t$ (24 numbers,
-  Eq. 3), the expert chunk $\mathbf A^{expert} = [\mathbf u_0, \ldots, \mathbf u_{19}]$ (unscaled m/s; the
-  $\gamma_{scale} = 10$ of training is applied later), and the robot state.
-* **Safe perturbations:** with probability 2 % per step the robot is kicked (position σ = 5 cm,
-  velocity σ = 0.2 m/s), so the data also shows how to recover from off-nominal states.  A kick that
-  would put the robot inside an inflated obstacle disc is rejected.
-* Only **successful, collision-free** episodes (and no solver fallback) are kept, until the requested
-  number of rollouts; rejected ones are counted.
-* Every random number of an episode comes from its scenario seed, so the result is the same with any
-  number of worker processes; chunks of episodes are written atomically, so an interrupted run resumes.
+# %% [markdown]
+# ## The collection protocol (Sec. III-A, V-A)
+#
+# * Each episode is a member of the **training** scenario family (seed ranges disjoint from validation
+#   and evaluation).
+# * At **every control step** the MPC replans; the sample is the observation $\mathbf S_t$ (24 numbers,
+#   Eq. 3), the expert chunk $\mathbf A^{expert} = [\mathbf u_0, \ldots, \mathbf u_{19}]$ (unscaled m/s; the
+#   $\gamma_{scale} = 10$ of training is applied later), and the robot state.
+# * **Safe perturbations:** with probability 2 % per step the robot is kicked (position σ = 5 cm,
+#   velocity σ = 0.2 m/s), so the data also shows how to recover from off-nominal states.  A kick that
+#   would put the robot inside an inflated obstacle disc is rejected.
+# * Only **successful, collision-free** episodes (and no solver fallback) are kept, until the requested
+#   number of rollouts; rejected ones are counted.
+# * Every random number of an episode comes from its scenario seed, so the result is the same with any
+#   number of worker processes; chunks of episodes are written atomically, so an interrupted run resumes.
+#
+# The command is `python -m pierflow collect --rollouts 2000 --workers 2 --out data/full_dataset.npz`.
+# Here a small one, live:
 
-The command is `python -m pierflow collect --rollouts 2000 --workers 2 --out data/full_dataset.npz`.
-Here a small one, live:
-"""),
-("code", """import tempfile, pathlib
+# %%
+import tempfile, pathlib
 from pierflow import collect, dataset, viz, viz_expert
 tmp = pathlib.Path(tempfile.mkdtemp())
 live = collect.collect(book.scale(10, 2), tmp / "live.npz", workers=1, chunk=book.scale(5, 2))
 print(live.summary())
-print("attempts:", live.meta["attempts"], " rejected:", live.meta["rejected"], " kicks:", live.meta["perturb"])"""),
-("md", r"""
-## The file
+print("attempts:", live.meta["attempts"], " rejected:", live.meta["rejected"], " kicks:", live.meta["perturb"])
 
-Flat arrays, one row per control step, and the exclusive end index of every episode (the layout of
-Diffusion Policy): episode $i$ is rows `episode_ends[i-1] : episode_ends[i]`.
-"""),
-("code", """ds = dataset.load(dataset.SAMPLE)
+# %% [markdown]
+# ## The file
+#
+# Flat arrays, one row per control step, and the exclusive end index of every episode (the layout of
+# Diffusion Policy): episode $i$ is rows `episode_ends[i-1] : episode_ends[i]`.
+
+# %%
+ds = dataset.load(dataset.SAMPLE)
 print(ds.summary())
 for k in dataset.ARRAYS:
     a = getattr(ds, k); print(f"{k:13s} {str(a.shape):15s} {a.dtype}")
-print("meta:", {k: ds.meta[k] for k in ("kept", "attempts", "rejected", "solver", "wall_s", "command")})"""),
-("code", """fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.5))
+print("meta:", {k: ds.meta[k] for k in ("kept", "attempts", "rejected", "solver", "wall_s", "command")})
+
+# %%
+fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.5))
 viz_expert.draw_dataset_episodes(ds, 40, a1)
 lengths = np.diff(np.r_[0, ds.episode_ends]) * 0.05
 a2.hist(lengths, bins=20, color="tab:purple"); a2.set_xlabel("episode duration [s]"); a2.set_ylabel("episodes")
-fig.tight_layout()"""),
-("md", r"""
-Most episodes run nearly straight; some swerve wide around an obstacle crossing the corridor, a few
-are kicked by a perturbation.  The commands themselves pile up at the chassis limits (±1 m/s): the
-expert drives as fast as it may, and dodges sideways with $v_y$.
-"""),
-("code", "viz_expert.plot_action_histograms(ds);"),
-("md", r"""
-One sample in its world: the obstacles at that instant (rebuilt from the episode's scenario seed), the
-robot, and the 1-s expert chunk it was labelled with, rolled out with Eq. 2.
-"""),
-("code", """ep = ds.episode_slice(3)
+fig.tight_layout()
+
+# %% [markdown]
+# Most episodes run nearly straight; some swerve wide around an obstacle crossing the corridor, a few
+# are kicked by a perturbation.  The commands themselves pile up at the chassis limits (±1 m/s): the
+# expert drives as fast as it may, and dodges sideways with $v_y$.
+
+# %%
+viz_expert.plot_action_histograms(ds);
+
+# %% [markdown]
+# One sample in its world: the obstacles at that instant (rebuilt from the episode's scenario seed), the
+# robot, and the 1-s expert chunk it was labelled with, rolled out with Eq. 2.
+
+# %%
+ep = ds.episode_slice(3)
 fig, axes = plt.subplots(1, 3, figsize=(13, 4))
 for ax, k in zip(axes, (ep.start + 5, ep.start + 25, ep.start + 45)):
     viz_expert.draw_sample(ds, k, ax); ax.set_xlim(-0.8, 3.8); ax.set_ylim(-0.8, 3.8)
     ax.set_title(f"sample {k}: t = {(k - ep.start) * 0.05:.2f} s")
-fig.tight_layout()"""),
-("md", r"""
-## Training and validation: split by episode
+fig.tight_layout()
 
-Consecutive samples of one episode are almost identical.  Splitting sample by sample would put
-near-copies of every validation sample into the training set and make the validation loss meaningless,
-so the 90 / 10 split (Sec. V-A) is **by episode**, deterministic in its seed:
-"""),
-("code", """tr, va = dataset.split(ds, val_frac=0.1, seed=0)
+# %% [markdown]
+# ## Training and validation: split by episode
+#
+# Consecutive samples of one episode are almost identical.  Splitting sample by sample would put
+# near-copies of every validation sample into the training set and make the validation loss meaningless,
+# so the 90 / 10 split (Sec. V-A) is **by episode**, deterministic in its seed:
+
+# %%
+tr, va = dataset.split(ds, val_frac=0.1, seed=0)
 ep_of = ds.episode_index()
 print(f"train: {len(tr)} samples from {len(set(ep_of[tr]))} episodes;  "
       f"val: {len(va)} samples from {len(set(ep_of[va]))} episodes;  shared episodes: {len(set(ep_of[tr]) & set(ep_of[va]))}")
-print("content hash (goes into every checkpoint):", dataset.content_hash(ds)[:16], "...")"""),
-("md", r"""
-## Multimodality: left or right?
+print("content hash (goes into every checkpoint):", dataset.content_hash(ds)[:16], "...")
 
-For every sample we find the obstacle the chunk comes closest to (from $\mathbf S_t$ alone) and which
-side the chunk passes it on.  Then we search for pairs of samples from different episodes whose
-observations are near-identical (RMS distance of the standardised $\mathbf S_t$ small) but whose expert
-chunks pass that obstacle on **opposite** sides.  Each panel overlays the two scenes in the robot's
-body frame (A purple, B orange).
-"""),
-("code", """pairs = viz_expert.find_mode_pairs(ds, n_pairs=3)
+# %% [markdown]
+# ## Multimodality: left or right?
+#
+# For every sample we find the obstacle the chunk comes closest to (from $\mathbf S_t$ alone) and which
+# side the chunk passes it on.  Then we search for pairs of samples from different episodes whose
+# observations are near-identical (RMS distance of the standardised $\mathbf S_t$ small) but whose expert
+# chunks pass that obstacle on **opposite** sides.  Each panel overlays the two scenes in the robot's
+# body frame (A purple, B orange).
+
+# %%
+pairs = viz_expert.find_mode_pairs(ds, n_pairs=3)
 fig, axes = plt.subplots(1, len(pairs), figsize=(4.4 * len(pairs), 4.2), squeeze=False)
 for ax, (i, j, d) in zip(axes[0], pairs):
     viz_expert.draw_mode_pair(ds, i, j, ax); ax.set_title(f"RMS distance of S_t: {d:.2f}")
-fig.tight_layout()"""),
-("code", "viz_expert.plot_side_scatter(ds);"),
-("md", r"""
-Both decisions are good ones — the expert found a different local optimum of the same non-convex
-program (chapter 02).  A network trained by regression on such data learns the *average* of the two
-chunks, which drives straight at the obstacle.  A generative policy (chapter 04) instead learns the
-distribution $p(\mathbf A \mid \mathbf S_t)$ and samples one of its modes.
+fig.tight_layout()
 
-## Exercises
+# %%
+viz_expert.plot_side_scatter(ds);
 
-1. Collect 20 rollouts with `perturb_prob=0` and with `perturb_prob=0.1`.  How do the state
-   distributions (e.g. `ds.obs[:, 3:5]`, the ego velocity) differ?
-2. Verify the determinism claim: collect the same 4 rollouts with `workers=1` and `workers=2` and
-   compare `dataset.content_hash`.
-3. Average the two chunks of each mode pair and roll the average out.  Does it keep the safety rings?
-4. Which fraction of the samples are within 0.5 m (surface distance) of an obstacle?  Those are the
-   samples that teach avoidance; the rest teach driving to the goal.
-"""),
-])
+# %% [markdown]
+# Both decisions are good ones — the expert found a different local optimum of the same non-convex
+# program (chapter 02).  A network trained by regression on such data learns the *average* of the two
+# chunks, which drives straight at the obstacle.  A generative policy (chapter 04) instead learns the
+# distribution $p(\mathbf A \mid \mathbf S_t)$ and samples one of its modes.
+#
+# ## Exercises
+#
+# 1. Collect 20 rollouts with `perturb_prob=0` and with `perturb_prob=0.1`.  How do the state
+#    distributions (e.g. `ds.obs[:, 3:5]`, the ego velocity) differ?
+# 2. Verify the determinism claim: collect the same 4 rollouts with `workers=1` and `workers=2` and
+#    compare `dataset.content_hash`.
+# 3. Average the two chunks of each mode pair and roll the average out.  Does it keep the safety rings?
+# 4. Which fraction of the samples are within 0.5 m (surface distance) of an obstacle?  Those are the
+#    samples that teach avoidance; the rest teach driving to the goal.

@@ -1,113 +1,141 @@
-from nbgen import write
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
 
-write(__file__, [
-("md", r"""
-# 04 · Rectified flow: straight paths from noise to data
+# %% [markdown]
+# # 04 · Rectified flow: straight paths from noise to data
+#
+# PIER-Flow generates an action chunk by transporting a Gaussian latent to the distribution of expert
+# chunks along a learned ODE.  This chapter builds that idea on a 2-D toy with **two modes** (think
+# "pass the obstacle on the left" and "on the right"), small enough to train in seconds, with the
+# same loss the policy uses (Sec. III-B).
+#
+# **Convention.** Flow time $\tau = 0$ is noise, $\tau = 1$ is data (the paper's convention).
 
-PIER-Flow generates an action chunk by transporting a Gaussian latent to the distribution of expert
-chunks along a learned ODE.  This chapter builds that idea on a 2-D toy with **two modes** (think
-"pass the obstacle on the left" and "on the right"), small enough to train in seconds, with the
-same loss the policy uses (Sec. III-B).
+# %%
+# pierflow: the shared header of every chapter
+# %matplotlib inline
+import numpy as np
+import matplotlib.pyplot as plt
+import pierflow
+from pierflow import book
+book.setup()
 
-**Convention.** Flow time $\tau = 0$ is noise, $\tau = 1$ is data (the paper's convention).
-"""),
-("md", r"""
-## The straight path and the flow-matching loss
+# %% [markdown]
+# ## The straight path and the flow-matching loss
+#
+# Pair a noise sample $\mathbf z_0 \sim \mathcal N(\mathbf 0, \mathbf I)$ with a data sample $\mathbf z_1$
+# and connect them by a straight line (Eq. 4)
+#
+# $$\mathbf z_\tau = (1-\tau)\,\mathbf z_0 + \tau\,\mathbf z_1, \qquad \tau \sim \mathcal U(0,1),$$
+#
+# whose velocity is the constant $\mathbf z_1 - \mathbf z_0$.  A network $\mathbf v_\theta(\mathbf z_\tau, \tau)$
+# is trained to predict it (Eq. 5):
+#
+# $$\mathcal L_{flow} = \mathbb E\,\big\|\mathbf v_\theta(\mathbf z_\tau,\tau) - (\mathbf z_1-\mathbf z_0)\big\|_2^2 .$$
+#
+# The minimiser is the *average* velocity of all lines passing through a point,
+# $\mathbf v^\star(\mathbf z,\tau) = \mathbb E[\mathbf z_1 - \mathbf z_0 \mid \mathbf z_\tau = \mathbf z]$, and integrating
+# $d\mathbf z/d\tau = \mathbf v^\star$ from noise carries the noise distribution onto the data distribution.
+# The toy lives in `pierflow.flow_toy`; the figures in `pierflow.viz_learning`.
 
-Pair a noise sample $\mathbf z_0 \sim \mathcal N(\mathbf 0, \mathbf I)$ with a data sample $\mathbf z_1$
-and connect them by a straight line (Eq. 4)
-
-$$\mathbf z_\tau = (1-\tau)\,\mathbf z_0 + \tau\,\mathbf z_1, \qquad \tau \sim \mathcal U(0,1),$$
-
-whose velocity is the constant $\mathbf z_1 - \mathbf z_0$.  A network $\mathbf v_\theta(\mathbf z_\tau, \tau)$
-is trained to predict it (Eq. 5):
-
-$$\mathcal L_{flow} = \mathbb E\,\big\|\mathbf v_\theta(\mathbf z_\tau,\tau) - (\mathbf z_1-\mathbf z_0)\big\|_2^2 .$$
-
-The minimiser is the *average* velocity of all lines passing through a point,
-$\mathbf v^\star(\mathbf z,\tau) = \mathbb E[\mathbf z_1 - \mathbf z_0 \mid \mathbf z_\tau = \mathbf z]$, and integrating
-$d\mathbf z/d\tau = \mathbf v^\star$ from noise carries the noise distribution onto the data distribution.
-The toy lives in `pierflow.flow_toy`; the figures in `pierflow.viz_learning`.
-"""),
-("code", """from pierflow import flow_toy, viz_learning as vl
+# %%
+from pierflow import flow_toy, viz_learning as vl
 
 x1 = flow_toy.two_modes(400, seed=0)
 x0 = np.random.default_rng(1).standard_normal((400, 2)).astype(np.float32)
 ax = vl.toy_paths(x0, x1)
-ax.set_xlim(-4, 4); ax.set_ylim(-3, 3);"""),
-("md", r"""
-The training lines cross each other: a point in the middle of the plane lies on lines going to
-*both* modes, so the learned velocity there is their average.  Let us train the field.
-"""),
-("code", """steps = book.scale(2000, 300)
+ax.set_xlim(-4, 4); ax.set_ylim(-3, 3);
+
+# %% [markdown]
+# The training lines cross each other: a point in the middle of the plane lies on lines going to
+# *both* modes, so the learned velocity there is their average.  Let us train the field.
+
+# %%
+steps = book.scale(2000, 300)
 field, losses = flow_toy.train_flow(steps=steps, batch=256, seed=0)
 plt.plot(losses, lw=0.5); plt.yscale("log"); plt.xlabel("step"); plt.ylabel("L_flow")
-print(f"{steps} steps, final loss {np.mean(losses[-50:]):.3f}")"""),
-("md", r"""
-## What a regression would do
+print(f"{steps} steps, final loss {np.mean(losses[-50:]):.3f}")
 
-A regression network trained with $\mathbb E\|f - \mathbf z_1\|^2$ (behaviour cloning) has one answer
-per input, the conditional **mean**.  With two modes the mean lies between them, where there is no
-data: a robot that averages "left" and "right" drives into the obstacle.
-"""),
-("code", """mean = flow_toy.regression_answer()
+# %% [markdown]
+# ## What a regression would do
+#
+# A regression network trained with $\mathbb E\|f - \mathbf z_1\|^2$ (behaviour cloning) has one answer
+# per input, the conditional **mean**.  With two modes the mean lies between them, where there is no
+# data: a robot that averages "left" and "right" drives into the obstacle.
+
+# %%
+mean = flow_toy.regression_answer()
 print("regression answer (data mean):", mean.round(3),
-      "  distance to the nearest mode:", flow_toy.mode_distance(mean[None])[0].round(2), "m")"""),
-("md", r"""
-## One Euler step versus many
+      "  distance to the nearest mode:", flow_toy.mode_distance(mean[None])[0].round(2), "m")
 
-Sampling integrates $d\mathbf z/d\tau = \mathbf v_\theta$ with $k$ Euler steps of size $1/k$.  Watch the end
-points (red) as $k$ grows.
-"""),
-("code", """z0 = np.random.default_rng(2).standard_normal((300, 2)).astype(np.float32)
+# %% [markdown]
+# ## One Euler step versus many
+#
+# Sampling integrates $d\mathbf z/d\tau = \mathbf v_\theta$ with $k$ Euler steps of size $1/k$.  Watch the end
+# points (red) as $k$ grows.
+
+# %%
+z0 = np.random.default_rng(2).standard_normal((300, 2)).astype(np.float32)
 paths = {k: flow_toy.euler(field, z0, k) for k in (1, 2, 4, 20)}
 vl.toy_steps_grid(paths, mean=mean)
 for k, p in paths.items():
     print(f"k = {k:2d}: median distance to a mode {np.median(flow_toy.mode_distance(p[-1])):.2f}, "
-          f"straightness {flow_toy.straightness(p):.2f}")"""),
-("md", r"""
-Many steps follow the curved ODE and land on the two modes.  **One step lands on the mean**, just like
-the regression, and this is not a training accident: at $\tau = 0$ the noise $\mathbf z_0$ is independent of
-the data it was paired with, so $\mathbf v^\star(\mathbf z_0, 0) = \mathbb E[\mathbf z_1] - \mathbf z_0$ and
-$\mathbf z_0 + \mathbf v^\star(\mathbf z_0, 0) = \mathbb E[\mathbf z_1]$ for every $\mathbf z_0$.
+          f"straightness {flow_toy.straightness(p):.2f}")
 
-So why can PIER-Flow use one step?  Two reasons, both visible in later chapters:
+# %% [markdown]
+# Many steps follow the curved ODE and land on the two modes.  **One step lands on the mean**, just like
+# the regression, and this is not a training accident: at $\tau = 0$ the noise $\mathbf z_0$ is independent of
+# the data it was paired with, so $\mathbf v^\star(\mathbf z_0, 0) = \mathbb E[\mathbf z_1] - \mathbf z_0$ and
+# $\mathbf z_0 + \mathbf v^\star(\mathbf z_0, 0) = \mathbb E[\mathbf z_1]$ for every $\mathbf z_0$.
+#
+# So why can PIER-Flow use one step?  Two reasons, both visible in later chapters:
+#
+# 1. Its flow is **conditional**, $\mathbf v_\theta(\mathbf z_\tau,\tau,\mathbf S_t)$.  The observation (where the
+#    obstacles are, the previous command $\mathbf u_{t-1}$) usually decides the mode, so
+#    $p(\mathbf A\mid\mathbf S_t)$ is nearly unimodal and its mean is a good action.
+# 2. Where it is not, the **latent bank** gives several candidates (a trained network is not the ideal
+#    $\mathbf v^\star$, and different latents do land in different places) and the **feasibility selector**
+#    keeps a safe one (chapter 06).
+#
+# ## Straighter paths: reflow
+#
+# Rectified flow (Liu et al.) can also be made straight on purpose: integrate the first flow accurately,
+# keep the pairs $(\mathbf z_0, \mathrm{ODE}(\mathbf z_0))$, and train a second flow on those *coupled* pairs.
+# Its training lines no longer cross, the ideal velocity is constant along each line, and one step suffices.
 
-1. Its flow is **conditional**, $\mathbf v_\theta(\mathbf z_\tau,\tau,\mathbf S_t)$.  The observation (where the
-   obstacles are, the previous command $\mathbf u_{t-1}$) usually decides the mode, so
-   $p(\mathbf A\mid\mathbf S_t)$ is nearly unimodal and its mean is a good action.
-2. Where it is not, the **latent bank** gives several candidates (a trained network is not the ideal
-   $\mathbf v^\star$, and different latents do land in different places) and the **feasibility selector**
-   keeps a safe one (chapter 06).
-
-## Straighter paths: reflow
-
-Rectified flow (Liu et al.) can also be made straight on purpose: integrate the first flow accurately,
-keep the pairs $(\mathbf z_0, \mathrm{ODE}(\mathbf z_0))$, and train a second flow on those *coupled* pairs.
-Its training lines no longer cross, the ideal velocity is constant along each line, and one step suffices.
-"""),
-("code", """z0_pairs = np.random.default_rng(3).standard_normal((book.scale(4000, 1000), 2)).astype(np.float32)
+# %%
+z0_pairs = np.random.default_rng(3).standard_normal((book.scale(4000, 1000), 2)).astype(np.float32)
 z1_pairs = flow_toy.euler(field, z0_pairs, 20)[-1]
 reflowed, _ = flow_toy.train_flow(steps=steps, batch=256, seed=1, pairs=(z0_pairs, z1_pairs))
 paths2 = {k: flow_toy.euler(reflowed, z0, k) for k in (1, 2, 20)}
 vl.toy_steps_grid(paths2, mean=mean, title_prefix="reflow, ")
 for k, p in paths2.items():
     print(f"reflow k = {k:2d}: median distance to a mode {np.median(flow_toy.mode_distance(p[-1])):.2f}, "
-          f"straightness {flow_toy.straightness(p):.2f}")"""),
-("md", r"""
-After one rectification a single Euler step reaches the modes.  The paper trains PIER-Flow once (no
-reflow) and relies on conditioning plus the candidate bank; chapter 09 measures how the number of
-Euler steps $k$ changes closed-loop success.
-"""),
-("md", r"""
-## Exercises
+          f"straightness {flow_toy.straightness(p):.2f}")
 
-1. Move the two modes closer (`flow_toy.MODES`) until the one-step answer is a usable sample.  At
-   what separation does averaging stop being dangerous?
-2. Make the toy conditional: add a scalar input $c$ that tells which mode to use with probability
-   0.9.  How does the one-step output change as the condition becomes more informative?
-3. Plot `flow_toy.straightness` of the first and of the reflowed field against $k$.  Why is it 1 for
-   $k=1$ by definition, and what does the end point tell you instead?
-4. Replace the squared error by an L1 loss.  Where does one step land now?
-"""),
-])
+# %% [markdown]
+# After one rectification a single Euler step reaches the modes.  The paper trains PIER-Flow once (no
+# reflow) and relies on conditioning plus the candidate bank; chapter 09 measures how the number of
+# Euler steps $k$ changes closed-loop success.
+
+# %% [markdown]
+# ## Exercises
+#
+# 1. Move the two modes closer (`flow_toy.MODES`) until the one-step answer is a usable sample.  At
+#    what separation does averaging stop being dangerous?
+# 2. Make the toy conditional: add a scalar input $c$ that tells which mode to use with probability
+#    0.9.  How does the one-step output change as the condition becomes more informative?
+# 3. Plot `flow_toy.straightness` of the first and of the reflowed field against $k$.  Why is it 1 for
+#    $k=1$ by definition, and what does the end point tell you instead?
+# 4. Replace the squared error by an L1 loss.  Where does one step land now?

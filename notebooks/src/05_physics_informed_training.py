@@ -1,72 +1,97 @@
-from nbgen import write
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
 
-write(__file__, [
-("md", r"""
-# 05 · Physics-informed training: the kinematic rollout loss
+# %% [markdown]
+# # 05 · Physics-informed training: the kinematic rollout loss
+#
+# Chapter 04 trained a velocity field with flow matching alone.  PIER-Flow adds a second term that
+# looks at what an action chunk *does*: the chunk the network implies is rolled out through the
+# robot's kinematics and compared, pose by pose, with the rollout of the expert's chunk (Sec. III-B).
 
-Chapter 04 trained a velocity field with flow matching alone.  PIER-Flow adds a second term that
-looks at what an action chunk *does*: the chunk the network implies is rolled out through the
-robot's kinematics and compared, pose by pose, with the rollout of the expert's chunk (Sec. III-B).
-"""),
-("md", r"""
-## From a velocity to an action chunk (Eq. 6)
+# %%
+# pierflow: the shared header of every chapter
+# %matplotlib inline
+import numpy as np
+import matplotlib.pyplot as plt
+import pierflow
+from pierflow import book
+book.setup()
 
-The network sees the scaled expert chunk $\mathbf z_1 = \gamma_{scale}\mathbf A^{expert}$ ($\gamma_{scale}=10$,
-60 numbers) only through the noisy point $\mathbf z_\tau$.  Following its predicted velocity for the rest
-of the way gives the endpoint it implies,
+# %% [markdown]
+# ## From a velocity to an action chunk (Eq. 6)
+#
+# The network sees the scaled expert chunk $\mathbf z_1 = \gamma_{scale}\mathbf A^{expert}$ ($\gamma_{scale}=10$,
+# 60 numbers) only through the noisy point $\mathbf z_\tau$.  Following its predicted velocity for the rest
+# of the way gives the endpoint it implies,
+#
+# $$\hat{\mathbf z}_1 = \mathbf z_\tau + (1-\tau)\,\mathbf v_\theta(\mathbf z_\tau,\tau,\mathbf S_t), \qquad
+# \hat{\mathbf A}_\theta = \hat{\mathbf z}_1/\gamma_{scale}.$$
+#
+# ## Rolling it out (Eq. 2 / 7) and the state loss (Eq. 8, 9)
+#
+# Both chunks are unrolled with the omnidirectional kinematics from $(0,0,0)$,
+# $x_{h+1} = x_h + (v_{x,h}\cos\theta_h - v_{y,h}\sin\theta_h)\Delta t$ (and likewise $y$, $\theta$), and
+#
+# $$\mathcal L_{state} = \mathbb E\Big[\tfrac1H\sum_{h=1}^H \|\hat{\mathbf x}_h - \mathbf x^{expert}_h\|_2^2\Big],\qquad
+# \mathcal L_{total} = \mathcal L_{flow} + \lambda_{phys}\mathcal L_{state},\ \lambda_{phys}=10 .$$
+#
+# `pierflow.kinematics.rollout` does this with cumulative sums, so it is differentiable in torch and
+# the gradient of $\mathcal L_{state}$ reaches the network through $\hat{\mathbf A}_\theta$.
+# (Our one normalisation choice, documented in `pierflow.flow`: $\mathcal L_{flow}$ is a per-entry mean
+# over the 60 numbers; $\mathcal L_{state}$ is exactly Eq. 8.)
 
-$$\hat{\mathbf z}_1 = \mathbf z_\tau + (1-\tau)\,\mathbf v_\theta(\mathbf z_\tau,\tau,\mathbf S_t), \qquad
-\hat{\mathbf A}_\theta = \hat{\mathbf z}_1/\gamma_{scale}.$$
-
-## Rolling it out (Eq. 2 / 7) and the state loss (Eq. 8, 9)
-
-Both chunks are unrolled with the omnidirectional kinematics from $(0,0,0)$,
-$x_{h+1} = x_h + (v_{x,h}\cos\theta_h - v_{y,h}\sin\theta_h)\Delta t$ (and likewise $y$, $\theta$), and
-
-$$\mathcal L_{state} = \mathbb E\Big[\tfrac1H\sum_{h=1}^H \|\hat{\mathbf x}_h - \mathbf x^{expert}_h\|_2^2\Big],\qquad
-\mathcal L_{total} = \mathcal L_{flow} + \lambda_{phys}\mathcal L_{state},\ \lambda_{phys}=10 .$$
-
-`pierflow.kinematics.rollout` does this with cumulative sums, so it is differentiable in torch and
-the gradient of $\mathcal L_{state}$ reaches the network through $\hat{\mathbf A}_\theta$.
-(Our one normalisation choice, documented in `pierflow.flow`: $\mathcal L_{flow}$ is a per-entry mean
-over the 60 numbers; $\mathcal L_{state}$ is exactly Eq. 8.)
-"""),
-("code", """from pierflow import dataset, flow, viz_learning as vl
+# %%
+from pierflow import dataset, flow, viz_learning as vl
 from pierflow.kinematics import rollout
 
 ds = dataset.load(dataset.SAMPLE)
 print(ds.summary())
 i = int(np.argmax(np.abs(ds.actions[:, :, 1]).mean(1)))      # a sample with a clear sideways move
-A = ds.actions[i].astype(float)"""),
-("md", r"""
-## What the state loss sees that the action loss does not
+A = ds.actions[i].astype(float)
 
-Two perturbations of the same expert chunk with **exactly the same** mean squared action error: a
-constant bias on $v_y$, and a jitter of the same size that alternates in sign.  A third one turns the
-heading a little ($\omega$ bias), which rotates every later command.
-"""),
-("code", """delta = 0.15
+# %% [markdown]
+# ## What the state loss sees that the action loss does not
+#
+# Two perturbations of the same expert chunk with **exactly the same** mean squared action error: a
+# constant bias on $v_y$, and a jitter of the same size that alternates in sign.  A third one turns the
+# heading a little ($\omega$ bias), which rotates every later command.
+
+# %%
+delta = 0.15
 bias = A.copy(); bias[:, 1] += delta
 jitter = A.copy(); jitter[:, 1] += delta * (-1.0) ** np.arange(len(A))
 turn = A.copy(); turn[:, 2] += 0.5
 chunks = {"expert": A, "v_y bias": bias, "v_y jitter": jitter, "omega bias 0.5 rad/s": turn}
 for name, c in list(chunks.items())[1:]:
     print(f"{name:>20}: action MSE {np.mean((c - A) ** 2):.5f}   L_state {flow.state_loss(c, A):.6f}")
-vl.rollout_comparison(chunks);"""),
-("md", r"""
-The jitter and the bias cost the same in action space, but the bias drifts the robot sideways by
-$\delta\cdot H\Delta t = 0.15$ m over the horizon and the jitter cancels out.  $\mathcal L_{state}$ charges the
-error that accumulates into the trajectory: an inductive bias towards chunks that *go where the expert
-goes*, which is what obstacle clearance depends on.
+vl.rollout_comparison(chunks);
 
-## A short real training run
+# %% [markdown]
+# The jitter and the bias cost the same in action space, but the bias drifts the robot sideways by
+# $\delta\cdot H\Delta t = 0.15$ m over the horizon and the jitter cancels out.  $\mathcal L_{state}$ charges the
+# error that accumulates into the trajectory: an inductive bias towards chunks that *go where the expert
+# goes*, which is what obstacle clearance depends on.
+#
+# ## A short real training run
+#
+# The generic trainer `pierflow.train.train` (also `python -m pierflow train`) fits the observation
+# normaliser on the training split (90/10 by episode), runs Adam with a cosine learning-rate schedule,
+# computes validation losses after every epoch and keeps the best checkpoint.  In quick mode this is a
+# few dozen mini-batches on the small sample dataset: real, but far from converged.
 
-The generic trainer `pierflow.train.train` (also `python -m pierflow train`) fits the observation
-normaliser on the training split (90/10 by episode), runs Adam with a cosine learning-rate schedule,
-computes validation losses after every epoch and keeps the best checkpoint.  In quick mode this is a
-few dozen mini-batches on the small sample dataset: real, but far from converged.
-"""),
-("code", """import tempfile
+# %%
+import tempfile
 from pathlib import Path
 from pierflow.train import train
 
@@ -74,23 +99,27 @@ work = Path(tempfile.mkdtemp())
 runs = {}
 for kind in ("pierflow", "pierflow-action-only"):
     runs[kind] = train(kind, dataset.SAMPLE, work / kind, epochs=book.scale(4, 2), batch_size=256,
-                       lr=1e-3, max_batches=book.scale(None, 10), log_every=1, progress=False)"""),
-("code", """fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+                       lr=1e-3, max_batches=book.scale(None, 10), log_every=1, progress=False)
+
+# %%
+fig, axes = plt.subplots(1, 2, figsize=(11, 4))
 vl.loss_curves(runs, axes[0], term="flow"); axes[0].set_title("flow-matching loss (Eq. 5)")
 vl.loss_curves(runs, axes[1], term="state"); axes[1].set_title("kinematic state loss (Eq. 8)")
-fig.tight_layout()"""),
-("md", r"""
-Both variants report both terms (the action-only one computes $\mathcal L_{state}$ but does not
-optimise it), so the curves compare like with like.  Table IV of the paper is the closed-loop version of
-this comparison; chapter 09 reruns it.
+fig.tight_layout()
 
-## The reference policy
+# %% [markdown]
+# Both variants report both terms (the action-only one computes $\mathcal L_{state}$ but does not
+# optimise it), so the curves compare like with like.  Table IV of the paper is the closed-loop version of
+# this comparison; chapter 09 reruns it.
+#
+# ## The reference policy
+#
+# The shipped checkpoint `data/checkpoints/pierflow.safetensors` (+ `.json`) was trained by the same
+# function on the full 2000-rollout dataset; `data/README.md` gives the command, epochs and time.
+# One call loads it behind the common controller interface.
 
-The shipped checkpoint `data/checkpoints/pierflow.safetensors` (+ `.json`) was trained by the same
-function on the full 2000-rollout dataset; `data/README.md` gives the command, epochs and time.
-One call loads it behind the common controller interface.
-"""),
-("code", """import pierflow
+# %%
+import pierflow
 from pierflow.networks import CheckpointError
 try:
     policy = pierflow.load_controller("pierflow")
@@ -104,26 +133,29 @@ try:
     vl.reference_curves(cfg, label="pierflow (full dataset)")
 except CheckpointError as exc:
     policy = None
-    print("reference checkpoint not available yet:", exc)"""),
-("md", "How close does the reference policy come to the expert on validation samples it never saw?"),
-("code", """_, val_idx = dataset.split(ds, 0.1, seed=0)
+    print("reference checkpoint not available yet:", exc)
+
+# %% [markdown]
+# How close does the reference policy come to the expert on validation samples it never saw?
+
+# %%
+_, val_idx = dataset.split(ds, 0.1, seed=0)
 j = int(val_idx[len(val_idx) // 2])
 if policy is not None:
     cand = policy.candidates(ds.obs[j][None])[0]
     shown = {"expert": ds.actions[j]} | {f"candidate z0^({m + 1})": c for m, c in enumerate(cand)}
     vl.rollout_comparison(shown, title="reference policy vs expert on a validation sample")
     for name, c in list(shown.items())[1:]:
-        print(f"{name}: L_state vs expert {flow.state_loss(c, ds.actions[j]):.5f}")"""),
-("md", r"""
-## Exercises
+        print(f"{name}: L_state vs expert {flow.state_loss(c, ds.actions[j]):.5f}")
 
-1. Train with `lambda_phys` 0, 1, 10 and 100 (`train(..., model_kwargs={"lambda_phys": ...})`) on the
-   sample dataset.  How do the validation `flow` and `state` terms trade off?
-2. The state loss only compares poses.  Add a velocity term $\|\hat{\mathbf u}_h - \mathbf u_h\|^2$ and
-   explain why it would be redundant with $\mathcal L_{flow}$.
-3. Why is the $\theta$ part of the state loss nearly zero for this expert?  (Hint: what yaw rate does
-   the MPC command?)
-4. Resume a run: stop `python -m pierflow train ...` with Ctrl-C after one epoch and rerun it with
-   `--resume`.  Check that the loss history continues exactly.
-"""),
-])
+# %% [markdown]
+# ## Exercises
+#
+# 1. Train with `lambda_phys` 0, 1, 10 and 100 (`train(..., model_kwargs={"lambda_phys": ...})`) on the
+#    sample dataset.  How do the validation `flow` and `state` terms trade off?
+# 2. The state loss only compares poses.  Add a velocity term $\|\hat{\mathbf u}_h - \mathbf u_h\|^2$ and
+#    explain why it would be redundant with $\mathcal L_{flow}$.
+# 3. Why is the $\theta$ part of the state loss nearly zero for this expert?  (Hint: what yaw rate does
+#    the MPC command?)
+# 4. Resume a run: stop `python -m pierflow train ...` with Ctrl-C after one epoch and rerun it with
+#    `--resume`.  Check that the loss history continues exactly.

@@ -1,24 +1,45 @@
-from nbgen import write
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
 
-write(__file__, [
-("md", r"""
-# 06 · Parallel sampling, feasibility selection, action chunking
+# %% [markdown]
+# # 06 · Parallel sampling, feasibility selection, action chunking
+#
+# A trained velocity field turns a latent into an action chunk with one Euler step.  This chapter is
+# about *which* latents, *which* of the resulting chunks, and *how much* of it to execute (Sec. III-C).
 
-A trained velocity field turns a latent into an action chunk with one Euler step.  This chapter is
-about *which* latents, *which* of the resulting chunks, and *how much* of it to execute (Sec. III-C).
-"""),
-("md", r"""
-## The latent bank
+# %%
+# pierflow: the shared header of every chapter
+# %matplotlib inline
+import numpy as np
+import matplotlib.pyplot as plt
+import pierflow
+from pierflow import book
+book.setup()
 
-Every planning cycle uses the same $M$ latents $\mathcal Z_0 = [\mathbf z_0^{(1)},\dots,\mathbf z_0^{(M)}]$:
-the first is the noise **mean**, $\mathbf z_0^{(1)} = \mathbf 0$ (the dominant, most "typical" mode), the
-others are $\mathcal N(\mathbf 0,\mathbf I)$ draws from **fixed seeds**.  Because they never change,
-consecutive frames with similar observations give similar candidates: no flicker between modes
-caused by fresh noise.  One batched network call over the $M$ rows gives all candidates,
+# %% [markdown]
+# ## The latent bank
+#
+# Every planning cycle uses the same $M$ latents $\mathcal Z_0 = [\mathbf z_0^{(1)},\dots,\mathbf z_0^{(M)}]$:
+# the first is the noise **mean**, $\mathbf z_0^{(1)} = \mathbf 0$ (the dominant, most "typical" mode), the
+# others are $\mathcal N(\mathbf 0,\mathbf I)$ draws from **fixed seeds**.  Because they never change,
+# consecutive frames with similar observations give similar candidates: no flicker between modes
+# caused by fresh noise.  One batched network call over the $M$ rows gives all candidates,
+#
+# $$\hat{\mathbf A}^{(m)}_t = \big(\mathbf z_0^{(m)} + \mathbf v_\theta(\mathbf z_0^{(m)}, 0, \mathbf S_t)\big)/\gamma_{scale}.$$
 
-$$\hat{\mathbf A}^{(m)}_t = \big(\mathbf z_0^{(m)} + \mathbf v_\theta(\mathbf z_0^{(m)}, 0, \mathbf S_t)\big)/\gamma_{scale}.$$
-"""),
-("code", """from pierflow import flow, selector, scenarios, sim, viz, viz_learning as vl
+# %%
+from pierflow import flow, selector, scenarios, sim, viz, viz_learning as vl
 from pierflow.controller import View
 from pierflow.networks import CheckpointError
 
@@ -27,19 +48,21 @@ plt.imshow(bank, aspect="auto", cmap="coolwarm", vmin=-2.5, vmax=2.5); plt.color
 plt.xlabel("latent entry (20 steps x [v_x, v_y, omega], scaled)"); plt.ylabel("candidate m - 1")
 plt.title("latent bank, M = 8: row 0 is the noise mean")
 print("row 0 all zero:", bool(np.all(bank[0] == 0)), "| bank(2) == bank(8)[:2]:",
-      bool(np.array_equal(flow.latent_bank(2), bank[:2])))"""),
-("md", r"""
-## Candidates over a scene
+      bool(np.array_equal(flow.latent_bank(2), bank[:2])))
 
-The reference policy (chapter 05) with $M = 8$ candidates, at a moment of an evaluation episode when an
-obstacle is close.  (If the reference checkpoint has not been trained yet, a small model is trained on
-the sample dataset instead, with a note: the pictures then show an undertrained policy.)
-"""),
-("code", """import pierflow
+# %% [markdown]
+# ## Candidates over a scene
+#
+# The reference policy (chapter 05) with $M = 8$ candidates, at a moment of an evaluation episode when an
+# obstacle is close.  (If the reference checkpoint has not been trained yet, a small model is trained on
+# the sample dataset instead, with a note: the pictures then show an undertrained policy.)
+
+# %%
+import pierflow
 try:
     ctrl8 = pierflow.load_controller("pierflow", M=8)
 except CheckpointError as exc:
-    print("NOTE: no reference checkpoint yet -", exc, "\\n-> training a small stand-in on the sample dataset")
+    print("NOTE: no reference checkpoint yet -", exc, "\n-> training a small stand-in on the sample dataset")
     import tempfile
     from pathlib import Path
     from pierflow import dataset
@@ -47,8 +70,10 @@ except CheckpointError as exc:
     tmp = Path(tempfile.mkdtemp()) / "pf"
     train("pierflow", dataset.SAMPLE, tmp, epochs=1, max_batches=book.scale(200, 20), progress=False, log=None)
     ctrl8 = pierflow.load_controller("pierflow", checkpoint=tmp, M=8)
-print(ctrl8)"""),
-("code", """case = scenarios.sample(5, "eval")
+print(ctrl8)
+
+# %%
+case = scenarios.sample(5, "eval")
 run = sim.run_episode(case, ctrl8, keep_plans=True)
 # replay the executed commands to recover the view at every planning instant
 bs = sim.BatchSim([case])
@@ -63,61 +88,69 @@ view = views[near]
 plan = ctrl8.plan(view)
 print(f"episode outcome: {run.outcome}; decision at t = {view.t:.2f} s, nearest surface distance "
       f"{view.obs[6]:.2f} m, chosen candidate {plan.info['chosen'] + 1}")
-vl.draw_candidates(view, plan);"""),
-("md", r"""
-## The feasibility selector (Eq. 10)
+vl.draw_candidates(view, plan);
 
-Only the first $E = f_{ctrl}/f_{plan} = 20/10 = 2$ commands of a chunk run before the next plan, so only
-they are checked:
+# %% [markdown]
+# ## The feasibility selector (Eq. 10)
+#
+# Only the first $E = f_{ctrl}/f_{plan} = 20/10 = 2$ commands of a chunk run before the next plan, so only
+# they are checked:
+#
+# $$\mathcal C_{feas}(\hat{\mathbf A}) = \sum_{e=0}^{E-1}\Big(c_{vel}(\hat{\mathbf u}_e) + c_{yaw}(\hat{\mathbf u}_e)
+#  + c_{obs}(\hat{\mathbf x}_{e+1}, \mathbf O_t)\Big).$$
+#
+# $c_{vel}$, $c_{yaw}$: squared violations of $|v_x|,|v_y| \le 1$ m/s and $|\omega|\le 1$ rad/s, weighted
+# heavily; $c_{obs}$: squared intrusion of the rolled-out robot position into the disc of radius
+# $R_{rob} + r_j + 0.2$ m around each perceived obstacle, which moves at its constant velocity.  The
+# argmin is executed; ties go to $\mathbf z_0^{(1)}$.
 
-$$\mathcal C_{feas}(\hat{\mathbf A}) = \sum_{e=0}^{E-1}\Big(c_{vel}(\hat{\mathbf u}_e) + c_{yaw}(\hat{\mathbf u}_e)
- + c_{obs}(\hat{\mathbf x}_{e+1}, \mathbf O_t)\Big).$$
-
-$c_{vel}$, $c_{yaw}$: squared violations of $|v_x|,|v_y| \le 1$ m/s and $|\omega|\le 1$ rad/s, weighted
-heavily; $c_{obs}$: squared intrusion of the rolled-out robot position into the disc of radius
-$R_{rob} + r_j + 0.2$ m around each perceived obstacle, which moves at its constant velocity.  The
-argmin is executed; ties go to $\mathbf z_0^{(1)}$.
-"""),
-("code", """cand = plan.info["candidates"]
+# %%
+cand = plan.info["candidates"]
 detail = selector.feasibility_cost(cand, view.threats, view.obs[3:5], E=ctrl8.E, detail=True)
 fig, axes = plt.subplots(1, 2, figsize=(11, 4))
 vl.cost_bars(detail, axes[0])
 vl.draw_selector_geometry(view, cand[plan.info["chosen"]], axes[1])
 fig.tight_layout()
-print("costs:", np.round(detail["cost"], 4), "-> chosen", int(np.argmin(detail["cost"])) + 1)"""),
-("md", r"""
-### A case built for the selector
+print("costs:", np.round(detail["cost"], 4), "-> chosen", int(np.argmin(detail["cost"])) + 1)
 
-An obstacle straight ahead, inside the inflated margin and coming closer.  Candidates that keep going
-forward pay $c_{obs}$; the selector takes the one that backs off or swerves, if the bank offers one.
-"""),
-("code", """robot = np.array([0.0, 0.0, np.pi / 4, 0.6, 0.0, 0.0])
+# %% [markdown]
+# ### A case built for the selector
+#
+# An obstacle straight ahead, inside the inflated margin and coming closer.  Candidates that keep going
+# forward pay $c_{obs}$; the selector takes the one that backs off or swerves, if the bank offers one.
+
+# %%
+robot = np.array([0.0, 0.0, np.pi / 4, 0.6, 0.0, 0.0])
 ahead = np.array([[0.45, 0.45, -0.3, -0.3, 0.25]])           # 0.64 m away, moving at the robot
 v_close = View.from_world(0.0, robot, [3.0, 3.0, np.pi / 4], ahead, u_prev=[0.6, 0.0, 0.0])
 p_close = ctrl8.plan(v_close)
 print("costs:", np.round(p_close.info["costs"], 3), "-> chosen", p_close.info["chosen"] + 1)
-vl.draw_candidates(v_close, p_close);"""),
-("md", r"""
-## Action chunking
+vl.draw_candidates(v_close, p_close);
 
-The executor runs the first $E=2$ commands of the chosen 20-command chunk at 20 Hz, then replans at
-10 Hz.  Below: the executed path and every fourth planned chunk (bold: the part that was executed).
-"""),
-("code", """from pierflow.policy import PierFlowController
+# %% [markdown]
+# ## Action chunking
+#
+# The executor runs the first $E=2$ commands of the chosen 20-command chunk at 20 Hz, then replans at
+# 10 Hz.  Below: the executed path and every fourth planned chunk (bold: the part that was executed).
+
+# %%
+from pierflow.policy import PierFlowController
 ctrl2 = PierFlowController(ctrl8.network, M=2)               # the paper's setting: M = 2, k = 1, E = 2
 ep = sim.run_episode(scenarios.sample(7, "eval"), ctrl2, keep_plans=True)
 ax = viz.draw_scenario(scenarios.sample(7, "eval"))
 vl.draw_chunking(ep, ax)
 print(f"{ep.outcome} in {ep.time_s:.2f} s, {len(ep.plans)} plans, "
-      f"median decision {np.median(ep.latency_ms):.3f} ms")"""),
-("md", r"""
-## Explorer: move an obstacle
+      f"median decision {np.median(ep.latency_ms):.3f} ms")
 
-Drag the sliders to move the first obstacle; the $M$ candidates and the selector's choice are recomputed
-for the new observation.  The same `update` function the sliders call is called directly below, so the
-notebook test checks it.
-"""),
-("code", """scene = scenarios.sample(5, "eval")
+# %% [markdown]
+# ## Explorer: move an obstacle
+#
+# Drag the sliders to move the first obstacle; the $M$ candidates and the selector's choice are recomputed
+# for the new observation.  The same `update` function the sliders call is called directly below, so the
+# notebook test checks it.
+
+# %%
+scene = scenarios.sample(5, "eval")
 state0 = scene.start.copy(); state0[:2] = [0.9, 0.9]
 
 def view_at(x, y):
@@ -127,20 +160,21 @@ def view_at(x, y):
     return View.from_world(0.0, state0, scene.goal, obst, u_prev=[0.5, 0.0, 0.0])
 
 widget, update = vl.obstacle_explorer(ctrl8, view_at)
-widget"""),
-("code", """p_direct = update(1.35, 1.3)
-print("called directly: chosen candidate", p_direct.info["chosen"] + 1, "costs", np.round(p_direct.info["costs"], 3))
-assert p_direct.chunk.shape == (20, 3) and len(p_direct.info["costs"]) == 8"""),
-("md", r"""
-## Exercises
+widget
 
-1. Set `use_selector=False` and rerun 50 evaluation episodes with `sim.run_batch`.  How often did the
-   selector pick a candidate other than $\mathbf z_0^{(1)}$, and did it matter?
-2. Change `selector.SELECT_MARGIN` (via the `margin` argument) to 0 and to 0.4 m.  Which candidate
-   wins in the constructed case?
-3. Compare $E = 1, 2, 4$ (the `E` argument of the controller): what happens to smoothness and to
-   success when the chunk is executed further before replanning?
-4. Draw a fresh latent at every frame instead of the fixed bank and plot the chosen chunk's $v_y$ over
-   an episode.  Do you see mode switching?
-"""),
-])
+# %%
+p_direct = update(1.35, 1.3)
+print("called directly: chosen candidate", p_direct.info["chosen"] + 1, "costs", np.round(p_direct.info["costs"], 3))
+assert p_direct.chunk.shape == (20, 3) and len(p_direct.info["costs"]) == 8
+
+# %% [markdown]
+# ## Exercises
+#
+# 1. Set `use_selector=False` and rerun 50 evaluation episodes with `sim.run_batch`.  How often did the
+#    selector pick a candidate other than $\mathbf z_0^{(1)}$, and did it matter?
+# 2. Change `selector.SELECT_MARGIN` (via the `margin` argument) to 0 and to 0.4 m.  Which candidate
+#    wins in the constructed case?
+# 3. Compare $E = 1, 2, 4$ (the `E` argument of the controller): what happens to smoothness and to
+#    success when the chunk is executed further before replanning?
+# 4. Draw a fresh latent at every frame instead of the fixed bank and plot the chosen chunk's $v_y$ over
+#    an episode.  Do you see mode switching?

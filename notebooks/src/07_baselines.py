@@ -1,25 +1,46 @@
-from nbgen import write
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
 
-write(__file__, [
-("md", r"""
-# 07 · The baselines: CBF-QP, BC-MLP, DDPM and DDIM
+# %% [markdown]
+# # 07 · The baselines: CBF-QP, BC-MLP, DDPM and DDIM
+#
+# Table II of the paper compares PIER-Flow with five baselines.  The comparison only means something
+# if every baseline is an honest version of itself, trained on the same data with the same
+# representation.  This chapter builds four of them (the MPC expert is chapter 02's) and shows the
+# failure that characterises each:
+#
+# | controller | what it is | decision | characteristic failure |
+# |---|---|---|---|
+# | **CBF-QP** | go-to-goal command + control-barrier QP | one small QP | freezes in front of a blocking obstacle |
+# | **BC-MLP** | same backbone, regresses the chunk from $\mathbf S_t$ | 1 forward | averages the left and right passes |
+# | **DDPM** | same backbone predicts the noise, 100 steps | 100 forwards | slow |
+# | **DDIM** | same weights, 8 deterministic steps | 8 forwards | still 8x the work of one step |
+#
+# All of them sit behind the one controller interface (`plan(view) -> Plan`, `plan_batch`, and for the
+# learned ones `network_forward`), so the simulator, the benchmark and the latency tool treat them alike.
 
-Table II of the paper compares PIER-Flow with five baselines.  The comparison only means something
-if every baseline is an honest version of itself, trained on the same data with the same
-representation.  This chapter builds four of them (the MPC expert is chapter 02's) and shows the
-failure that characterises each:
+# %%
+# pierflow: the shared header of every chapter
+# %matplotlib inline
+import numpy as np
+import matplotlib.pyplot as plt
+import pierflow
+from pierflow import book
+book.setup()
 
-| controller | what it is | decision | characteristic failure |
-|---|---|---|---|
-| **CBF-QP** | go-to-goal command + control-barrier QP | one small QP | freezes in front of a blocking obstacle |
-| **BC-MLP** | same backbone, regresses the chunk from $\mathbf S_t$ | 1 forward | averages the left and right passes |
-| **DDPM** | same backbone predicts the noise, 100 steps | 100 forwards | slow |
-| **DDIM** | same weights, 8 deterministic steps | 8 forwards | still 8x the work of one step |
-
-All of them sit behind the one controller interface (`plan(view) -> Plan`, `plan_batch`, and for the
-learned ones `network_forward`), so the simulator, the benchmark and the latency tool treat them alike.
-"""),
-("code", """from pierflow import sim, scenarios, latency, viz_baselines as vb
+# %%
+from pierflow import sim, scenarios, latency, viz_baselines as vb
 from pierflow.controller import View, PAPER_CONTROLLERS
 from pierflow.errors import PierflowError
 from pierflow.scenarios import Scenario
@@ -32,27 +53,29 @@ for name in PAPER_CONTROLLERS:
     except (PierflowError, ModuleNotFoundError) as exc:   # e.g. a reference checkpoint not trained yet
         print(f"{name:>8}: NOT AVAILABLE - {exc}")
 for name, c in ctrls.items():
-    print(f"{name:>8}: {c!r}")"""),
-("md", r"""
-## 1 · CBF-QP: a reactive safety filter
+    print(f"{name:>8}: {c!r}")
 
-The nominal command drives at the goal with a saturated proportional law, $u_{nom} = k_p\,g_b$ scaled
-into the velocity box.  For each perceived obstacle, with $d$ the vector from its centre to the robot
-and $v_o$ its velocity, the barrier
+# %% [markdown]
+# ## 1 · CBF-QP: a reactive safety filter
+#
+# The nominal command drives at the goal with a saturated proportional law, $u_{nom} = k_p\,g_b$ scaled
+# into the velocity box.  For each perceived obstacle, with $d$ the vector from its centre to the robot
+# and $v_o$ its velocity, the barrier
+#
+# $$h = \lVert d\rVert^2 - (R_{rob} + R_{obs} + \text{margin})^2 \ge 0$$
+#
+# must not decay faster than $-\alpha h$:  $\dot h = 2 d^\top (u - v_o) \ge -\alpha h$.  The command is the
+# one closest to the nominal that satisfies all of these rows and the box:
+#
+# $$u^* = \arg\min_u \lVert u - u_{nom}\rVert^2 \quad\text{s.t.}\quad 2 d_i^\top (u - v_{o,i}) \ge -\alpha h_i,\;\; |u_x|, |u_y| \le v_{max}.$$
+#
+# `pierflow.cbf` solves it with qpOASES through `casadi.conic` (OSQP is a switch away and gives the same
+# answer, see `tests/test_cbf.py`).  When no command satisfies every row, it relaxes the rows by a common
+# slack and brakes instead of raising.  The figure shows the QP in the velocity plane, one second into a
+# case where a static obstacle sits exactly on the straight line to the goal.
 
-$$h = \lVert d\rVert^2 - (R_{rob} + R_{obs} + \text{margin})^2 \ge 0$$
-
-must not decay faster than $-\alpha h$:  $\dot h = 2 d^\top (u - v_o) \ge -\alpha h$.  The command is the
-one closest to the nominal that satisfies all of these rows and the box:
-
-$$u^* = \arg\min_u \lVert u - u_{nom}\rVert^2 \quad\text{s.t.}\quad 2 d_i^\top (u - v_{o,i}) \ge -\alpha h_i,\;\; |u_x|, |u_y| \le v_{max}.$$
-
-`pierflow.cbf` solves it with qpOASES through `casadi.conic` (OSQP is a switch away and gives the same
-answer, see `tests/test_cbf.py`).  When no command satisfies every row, it relaxes the rows by a common
-slack and brakes instead of raising.  The figure shows the QP in the velocity plane, one second into a
-case where a static obstacle sits exactly on the straight line to the goal.
-"""),
-("code", """start, goal = np.array([0, 0, np.pi / 4, 0, 0, 0.0]), np.array([3.0, 3.0, np.pi / 4])
+# %%
+start, goal = np.array([0, 0, np.pi / 4, 0, 0, 0.0]), np.array([3.0, 3.0, np.pi / 4])
 blocked = Scenario("blocked corridor", start, goal, np.array([[1.5, 1.5, 0, 0, 0.3]]), max_time_s=10.0)
 cbf = ctrls["cbf"]
 cbf_run = sim.run_episode(blocked, cbf)
@@ -60,30 +83,34 @@ fig, axs = plt.subplots(1, 2, figsize=(11, 4.6))
 for ax, t in zip(axs, [1.0, cbf_run.time_s]):
     row = cbf_run.trajectory[np.searchsorted(cbf_run.trajectory[:, 0], t - 1e-9)]
     view = View.from_world(row[0], row[1:7], goal, blocked.obstacles_at(row[0]), u_prev=row[4:7])
-    vb.plot_cbf_velocity_space(view, cbf, ax, title=f"t = {row[0]:.1f} s, distance to goal {view.obs[0]:.2f} m")"""),
-("md", r"""
-The nominal command points straight through the obstacle, exactly against the barrier's normal.  The
-minimal modification removes the component along the normal and keeps the rest, but there *is* no
-rest: the filtered command is the nominal one, shrunk.  As the robot approaches, $h \to 0$ and the
-allowed approach speed $\alpha h / (2\lVert d\rVert)$ goes to zero with it.  The robot stops, safe and
-stuck: the **freezing robot**.  The simulator flags a timeout at near-zero speed as `frozen`.
-"""),
-("code", """runs = {"cbf": cbf_run}
+    vb.plot_cbf_velocity_space(view, cbf, ax, title=f"t = {row[0]:.1f} s, distance to goal {view.obs[0]:.2f} m")
+
+# %% [markdown]
+# The nominal command points straight through the obstacle, exactly against the barrier's normal.  The
+# minimal modification removes the component along the normal and keeps the rest, but there *is* no
+# rest: the filtered command is the nominal one, shrunk.  As the robot approaches, $h \to 0$ and the
+# allowed approach speed $\alpha h / (2\lVert d\rVert)$ goes to zero with it.  The robot stops, safe and
+# stuck: the **freezing robot**.  The simulator flags a timeout at near-zero speed as `frozen`.
+
+# %%
+runs = {"cbf": cbf_run}
 if "mpc" in ctrls:
     runs["mpc"] = sim.run_episode(blocked, ctrls["mpc"])
 fig, axs = plt.subplots(1, 2, figsize=(11, 4.4))
 vb.plot_episodes(blocked, runs, axs[0])
 vb.plot_speed(runs, axs[1])
 for name, r in runs.items():
-    print(f"{name}: {r.outcome}, frozen={r.frozen}, min clearance {r.min_clearance_m:.3f} m")"""),
-("md", r"""
-The freeze is an equilibrium of a symmetric situation.  Break the symmetry by a centimetre and the
-tangential part of the command is no longer zero: the filter slides the robot around the obstacle,
-slowly at first.  In the randomised benchmark the obstacles move, so exact symmetry never happens;
-there the CBF's myopia shows as *herding*: an obstacle crossing towards the robot pushes it sideways,
-and some episodes run out of time.
-"""),
-("code", """for off in [0.0, 0.005, 0.02, 0.1]:
+    print(f"{name}: {r.outcome}, frozen={r.frozen}, min clearance {r.min_clearance_m:.3f} m")
+
+# %% [markdown]
+# The freeze is an equilibrium of a symmetric situation.  Break the symmetry by a centimetre and the
+# tangential part of the command is no longer zero: the filter slides the robot around the obstacle,
+# slowly at first.  In the randomised benchmark the obstacles move, so exact symmetry never happens;
+# there the CBF's myopia shows as *herding*: an obstacle crossing towards the robot pushes it sideways,
+# and some episodes run out of time.
+
+# %%
+for off in [0.0, 0.005, 0.02, 0.1]:
     s = Scenario(f"offset {off}", start, goal, np.array([[1.5 - off, 1.5 + off, 0, 0, 0.3]]), max_time_s=10.0)
     r = sim.run_episode(s, cbf)
     print(f"obstacle {off * 1.414 * 100:4.1f} cm off the line: {r.outcome:8s} after {r.time_s:5.2f} s, frozen={r.frozen}")
@@ -91,22 +118,24 @@ eval_cases = scenarios.suite("eval", book.scale(200, 20))
 res = sim.run_batch(eval_cases, cbf)
 out = [r.outcome for r in res]
 print(f"CBF on {len(res)} eval cases: " + ", ".join(f"{k} {out.count(k)}" for k in sim.OUTCOMES)
-      + f"; frozen {sum(r.frozen for r in res)}")"""),
-("md", r"""
-## 2 · BC-MLP: regression averages the modes
+      + f"; frozen {sum(r.frozen for r in res)}")
 
-BC uses the same backbone (three 1024-unit SiLU layers) without noise or time input, and regresses the
-scaled chunk on $\mathbf S_t$ with the mean squared error:
-$\mathcal L_{BC} = \lVert \hat A(\mathbf S_t) - \gamma_{scale} A^* \rVert^2$.  The minimiser of a squared
-error is the conditional **mean**.  When the expert passes an obstacle on the left in some
-demonstrations and on the right in others, from nearly the same $\mathbf S_t$, the mean of the two goes
-straight ahead, into the obstacle.
+# %% [markdown]
+# ## 2 · BC-MLP: regression averages the modes
+#
+# BC uses the same backbone (three 1024-unit SiLU layers) without noise or time input, and regresses the
+# scaled chunk on $\mathbf S_t$ with the mean squared error:
+# $\mathcal L_{BC} = \lVert \hat A(\mathbf S_t) - \gamma_{scale} A^* \rVert^2$.  The minimiser of a squared
+# error is the conditional **mean**.  When the expert passes an obstacle on the left in some
+# demonstrations and on the right in others, from nearly the same $\mathbf S_t$, the mean of the two goes
+# straight ahead, into the obstacle.
+#
+# The symmetric head-on case: a static obstacle exactly on the start-goal line.  The expert data contains
+# both passes: in the dataset, take the states where the most threatening obstacle sits nearly on the
+# line to the goal and ask on which side the expert's chunk ends.
 
-The symmetric head-on case: a static obstacle exactly on the start-goal line.  The expert data contains
-both passes: in the dataset, take the states where the most threatening obstacle sits nearly on the
-line to the goal and ask on which side the expert's chunk ends.
-"""),
-("code", """from pierflow import dataset
+# %%
+from pierflow import dataset
 data_file = dataset.DEFAULT_FULL if dataset.DEFAULT_FULL.exists() else dataset.SAMPLE
 if data_file.exists():
     ds = dataset.load(data_file)
@@ -126,18 +155,20 @@ if data_file.exists():
             obs, pierflow.load_controller("pierflow", M=8).candidates(obs))
     vb.plot_side_histogram(side, sides)
 else:
-    print("no dataset in data/ yet: run `python -m pierflow collect` (chapter 03)")"""),
-("md", r"""
-The expert's chunks split into two groups, one per side, with few in between.  Read the learned
-policies' histograms with care: these dataset states are only *nearly* symmetric, and S_t still
-tells a well-fitted regressor which side the expert took, so BC trained on the full dataset follows
-the split here rather than averaging it.  Averaging bites where the observation itself is symmetric.
-Now one constructed, exactly symmetric state: the robot 1 m before the obstacle, driving at it.
-The expert (MPC) commits to one side; BC answers with a chunk close to the goal line, between the
-modes.  PIER-Flow is asked for $M = 8$ candidates (one batched forward); the printed lateral offsets
-show how far they spread to either side, and the selector (Eq. 10) picks the feasible one.
-"""),
-("code", """head_on = Scenario("head-on", start, goal, np.array([[1.5, 1.5, 0, 0, 0.3]]))
+    print("no dataset in data/ yet: run `python -m pierflow collect` (chapter 03)")
+
+# %% [markdown]
+# The expert's chunks split into two groups, one per side, with few in between.  Read the learned
+# policies' histograms with care: these dataset states are only *nearly* symmetric, and S_t still
+# tells a well-fitted regressor which side the expert took, so BC trained on the full dataset follows
+# the split here rather than averaging it.  Averaging bites where the observation itself is symmetric.
+# Now one constructed, exactly symmetric state: the robot 1 m before the obstacle, driving at it.
+# The expert (MPC) commits to one side; BC answers with a chunk close to the goal line, between the
+# modes.  PIER-Flow is asked for $M = 8$ candidates (one batched forward); the printed lateral offsets
+# show how far they spread to either side, and the selector (Eq. 10) picks the feasible one.
+
+# %%
+head_on = Scenario("head-on", start, goal, np.array([[1.5, 1.5, 0, 0, 0.3]]))
 v0 = np.array([0.5, 0.5]) / np.sqrt(2)
 view = View.from_world(0.0, np.r_[0.75, 0.75, np.pi / 4, 0.6, 0.0, 0.0], goal, head_on.obstacles,
                        u_prev=[0.6, 0.0, 0.0])
@@ -155,34 +186,36 @@ except (PierflowError, ModuleNotFoundError) as exc:
 vb.plot_chunks(view, chunks, chosen=chosen, title="symmetric head-on case: one decision each")
 for label, ch in chunks.items():
     ends = [vb.lateral_offset(view, c) for c in (ch if np.ndim(ch) == 3 else [ch])]
-    print(f"{label:>14}: lateral end offset [m] " + " ".join(f"{e:+.2f}" for e in ends))"""),
-("md", r"""
-## 3 · DDPM and DDIM: denoising step by step
+    print(f"{label:>14}: lateral end offset [m] " + " ".join(f"{e:+.2f}" for e in ends))
 
-The diffusion policy learns to predict the noise in $x_t = \sqrt{\bar\alpha_t}\,x_0 + \sqrt{1-\bar\alpha_t}\,\epsilon$,
-$x_0 = A$ (the same 60-d chunk and observation normaliser as PIER-Flow), with $T = 100$ steps of the
-`squaredcos_cap_v2` schedule $\bar\alpha(u) = \cos^2\!\big(\tfrac{u + 0.008}{1.008}\tfrac{\pi}{2}\big)$, on the
-same backbone with input $[x_t, \phi(t/T), \mathbf S_t]$.  Sampling reverses the process from pure noise.
+# %% [markdown]
+# ## 3 · DDPM and DDIM: denoising step by step
+#
+# The diffusion policy learns to predict the noise in $x_t = \sqrt{\bar\alpha_t}\,x_0 + \sqrt{1-\bar\alpha_t}\,\epsilon$,
+# $x_0 = A$ (the same 60-d chunk and observation normaliser as PIER-Flow), with $T = 100$ steps of the
+# `squaredcos_cap_v2` schedule $\bar\alpha(u) = \cos^2\!\big(\tfrac{u + 0.008}{1.008}\tfrac{\pi}{2}\big)$, on the
+# same backbone with input $[x_t, \phi(t/T), \mathbf S_t]$.  Sampling reverses the process from pure noise.
+#
+# * **DDPM** (ancestral, all 100 steps): $\hat x_0 = (x_t - \sqrt{1-\bar\alpha_t}\,\hat\epsilon)/\sqrt{\bar\alpha_t}$
+#   (clipped to the chassis limits $\pm v_{max}$), then
+#   $x_{t-1} = \frac{\sqrt{\bar\alpha_{t-1}}\beta_t}{1-\bar\alpha_t}\hat x_0 + \frac{\sqrt{\alpha_t}(1-\bar\alpha_{t-1})}{1-\bar\alpha_t}x_t + \sigma_t z$.
+# * **DDIM** ($\eta = 0$, 8 steps $84, 72, \dots, 0$, diffusers' "leading" spacing): the same weights,
+#   $x_{prev} = \sqrt{\bar\alpha_{prev}}\,\hat x_0 + \sqrt{1-\bar\alpha_{prev}}\,\hat\epsilon$, deterministic.
+#
+# Why $x_0 = A$ and not PIER-Flow's amplified $\gamma_{scale} A$?  Diffusers' conventions (unit noise,
+# `clip_sample_range = 1`) and Diffusion Policy assume data in $[-1, 1]$, which the chassis limits give
+# us.  At scale 10 the whole decision would fall into the last few nearly pure-noise steps, where
+# $\epsilon$-prediction cannot resolve $x_0$; on the sample dataset the sampled chunks were then four to
+# five times further from the expert's (see the docstring of `pierflow.diffusion`, and exercise 6).
+#
+# `tests/test_bc_diffusion.py` checks the schedule and both steps against diffusers' schedulers.  Below,
+# four chains from four noise seeds on the head-on state: the noisy chunks $x_t$ (solid, rolled out
+# with Eq. 2) and each step's prediction of the clean chunk $\hat x_0$ (dashed).  Early on $x_t$ is pure
+# noise (a wild 1-s path) while $\hat x_0$ already guesses a plan; the chains contract onto plans, each
+# choosing a side.  DDPM needs 100 network calls for this, DDIM 8, PIER-Flow one.
 
-* **DDPM** (ancestral, all 100 steps): $\hat x_0 = (x_t - \sqrt{1-\bar\alpha_t}\,\hat\epsilon)/\sqrt{\bar\alpha_t}$
-  (clipped to the chassis limits $\pm v_{max}$), then
-  $x_{t-1} = \frac{\sqrt{\bar\alpha_{t-1}}\beta_t}{1-\bar\alpha_t}\hat x_0 + \frac{\sqrt{\alpha_t}(1-\bar\alpha_{t-1})}{1-\bar\alpha_t}x_t + \sigma_t z$.
-* **DDIM** ($\eta = 0$, 8 steps $84, 72, \dots, 0$, diffusers' "leading" spacing): the same weights,
-  $x_{prev} = \sqrt{\bar\alpha_{prev}}\,\hat x_0 + \sqrt{1-\bar\alpha_{prev}}\,\hat\epsilon$, deterministic.
-
-Why $x_0 = A$ and not PIER-Flow's amplified $\gamma_{scale} A$?  Diffusers' conventions (unit noise,
-`clip_sample_range = 1`) and Diffusion Policy assume data in $[-1, 1]$, which the chassis limits give
-us.  At scale 10 the whole decision would fall into the last few nearly pure-noise steps, where
-$\epsilon$-prediction cannot resolve $x_0$; on the sample dataset the sampled chunks were then four to
-five times further from the expert's (see the docstring of `pierflow.diffusion`, and exercise 6).
-
-`tests/test_bc_diffusion.py` checks the schedule and both steps against diffusers' schedulers.  Below,
-four chains from four noise seeds on the head-on state: the noisy chunks $x_t$ (solid, rolled out
-with Eq. 2) and each step's prediction of the clean chunk $\hat x_0$ (dashed).  Early on $x_t$ is pure
-noise (a wild 1-s path) while $\hat x_0$ already guesses a plan; the chains contract onto plans, each
-choosing a side.  DDPM needs 100 network calls for this, DDIM 8, PIER-Flow one.
-"""),
-("code", """if "ddpm" in ctrls:
+# %%
+if "ddpm" in ctrls:
     model = ctrls["ddpm"].model
     obs4 = torch.tensor(np.repeat(view.obs[None], 4, 0), dtype=torch.float32)
     noise = torch.randn(101, 4, 60, generator=torch.Generator().manual_seed(0))
@@ -191,31 +224,35 @@ choosing a side.  DDPM needs 100 network calls for this, DDIM 8, PIER-Flow one.
                       title="DDPM: 100 steps, 4 noise seeds")
     _, traj = model.denoise(obs4, "ddim", noise=noise[:9], trajectory=True)
     vb.plot_denoising(view, traj, gamma=model.gamma_scale,
-                      title="DDIM: 8 steps (eta = 0) on the same weights and seeds");"""),
-("md", r"""
-## 4 · The latency ladder
+                      title="DDIM: 8 steps (eta = 0) on the same weights and seeds");
 
-The same protocol as `python -m pierflow latency`: closed-loop episodes of the evaluation family,
-each `plan(view)` timed after a warm-up, one torch thread, and for the learned controllers the bare
-network call of the same decision (dashed).  The numbers depend on this machine and its load: read
-the ratios.
-"""),
-("code", """blocks = {}
+# %% [markdown]
+# ## 4 · The latency ladder
+#
+# The same protocol as `python -m pierflow latency`: closed-loop episodes of the evaluation family,
+# each `plan(view)` timed after a warm-up, one torch thread, and for the learned controllers the bare
+# network call of the same decision (dashed).  The numbers depend on this machine and its load: read
+# the ratios.
+
+# %%
+blocks = {}
 for name, c in ctrls.items():
     q = book.scale(300, 30) if name not in ("ddpm", "mpc") else book.scale(100, 10)
     blocks[name] = latency.controller_block(c, queries=q, warmup=20, threads=1)
     lm, nm = blocks[name]["latency_ms"], blocks[name]["network_ms"]
     print(f"{name:>8}: p50 {lm['p50']:8.3f}  p95 {lm['p95']:8.3f}  max {lm['max']:8.3f} ms"
           + (f"   network p50 {nm['p50']:.3f} ms" if nm else ""))
-vb.plot_latency_ladder(blocks);"""),
-("md", r"""
-## 5 · Closed loop on evaluation cases
+vb.plot_latency_ladder(blocks);
 
-A small run of the benchmark (chapter 08 runs the full one): every controller on the same evaluation
-cases, batched in lockstep (`sim.run_batch`; the learned controllers make one batched network call
-per denoising step for all episodes at once).
-"""),
-("code", """n = book.scale(100, 8)
+# %% [markdown]
+# ## 5 · Closed loop on evaluation cases
+#
+# A small run of the benchmark (chapter 08 runs the full one): every controller on the same evaluation
+# cases, batched in lockstep (`sim.run_batch`; the learned controllers make one batched network call
+# per denoising step for all episodes at once).
+
+# %%
+n = book.scale(100, 8)
 rows = {}
 for name in ("cbf", "bc", "ddim", "ddpm", "pierflow"):
     if name in ctrls:
@@ -223,28 +260,27 @@ for name in ("cbf", "bc", "ddim", "ddpm", "pierflow"):
         out = [r.outcome for r in res]
         rows[name] = {k: out.count(k) / len(res) for k in sim.OUTCOMES} | {"frozen": sum(r.frozen for r in res), "n": len(res)}
         print(f"{name:>8}: " + "  ".join(f"{k} {v:.2f}" if k != "n" and k != "frozen" else f"{k} {v}"
-                                       for k, v in rows[name].items()))"""),
-("md", r"""
-## Exercises
+                                       for k, v in rows[name].items()))
 
-1. **Freezing.** Change the CBF's `alpha` (1, 2, 4, 8) and `margin` and rerun the blocked corridor and
-   the 20 evaluation cases.  Does any setting remove the freeze?  Why can no choice of $\alpha$ do it?
-2. **Unfreezing.** Add a small tangential term to the nominal command when $\lVert u^*\rVert$ is small
-   (a "circulation" heuristic).  Measure success and minimum clearance on 200 evaluation cases.
-3. **Mode averaging in numbers.** Train BC on only the left passes of the head-on states (filter the
-   dataset with `vb.chunk_sides`) and see the averaging disappear.  What does that tell you about the
-   data, not the network?
-4. **DDIM steps.** Sample with `DiffusionController(model, "ddim", steps=s)` for $s = 1, 2, 4, 8, 16$ and
-   plot success rate and latency against $s$.  Where does DDIM with few steps break down, and why does
-   the rectified flow not (chapter 04)?
-5. **Fixed noise.** The diffusion controllers draw fresh (seeded) noise at every decision, like
-   Diffusion Policy.  Load `make_ddim(fresh_noise=False)` (`from pierflow.diffusion import make_ddim`),
-   which reuses one fixed noise sample for every decision (a deterministic function of $\mathbf S_t$,
-   like PIER-Flow's fixed latents), and compare the success rate.  Why does a fixed sample of a
-   diffusion model behave so differently from the flow's noise-mean candidate?
-6. **The data scale of a diffusion model.** Train DDPM on the amplified chunk,
-   `train("ddpm", ..., model_kwargs={"gamma_scale": 10.0})`, and compare its samples with the
-   expert's on validation states.  Plot $\lVert \hat x_0 - x_0\rVert^2$ against $t$ for both models:
-   where does the amplified one lose $x_0$?
-"""),
-])
+# %% [markdown]
+# ## Exercises
+#
+# 1. **Freezing.** Change the CBF's `alpha` (1, 2, 4, 8) and `margin` and rerun the blocked corridor and
+#    the 20 evaluation cases.  Does any setting remove the freeze?  Why can no choice of $\alpha$ do it?
+# 2. **Unfreezing.** Add a small tangential term to the nominal command when $\lVert u^*\rVert$ is small
+#    (a "circulation" heuristic).  Measure success and minimum clearance on 200 evaluation cases.
+# 3. **Mode averaging in numbers.** Train BC on only the left passes of the head-on states (filter the
+#    dataset with `vb.chunk_sides`) and see the averaging disappear.  What does that tell you about the
+#    data, not the network?
+# 4. **DDIM steps.** Sample with `DiffusionController(model, "ddim", steps=s)` for $s = 1, 2, 4, 8, 16$ and
+#    plot success rate and latency against $s$.  Where does DDIM with few steps break down, and why does
+#    the rectified flow not (chapter 04)?
+# 5. **Fixed noise.** The diffusion controllers draw fresh (seeded) noise at every decision, like
+#    Diffusion Policy.  Load `make_ddim(fresh_noise=False)` (`from pierflow.diffusion import make_ddim`),
+#    which reuses one fixed noise sample for every decision (a deterministic function of $\mathbf S_t$,
+#    like PIER-Flow's fixed latents), and compare the success rate.  Why does a fixed sample of a
+#    diffusion model behave so differently from the flow's noise-mean candidate?
+# 6. **The data scale of a diffusion model.** Train DDPM on the amplified chunk,
+#    `train("ddpm", ..., model_kwargs={"gamma_scale": 10.0})`, and compare its samples with the
+#    expert's on validation states.  Plot $\lVert \hat x_0 - x_0\rVert^2$ against $t$ for both models:
+#    where does the amplified one lose $x_0$?

@@ -1,100 +1,135 @@
-from nbgen import write
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
 
-write(__file__, [
-("md", r"""
-# 08 · The benchmark: Table II on 2000 held-out cases
+# %% [markdown]
+# # 08 · The benchmark: Table II on 2000 held-out cases
+#
+# Six controllers — the MPC expert, a reactive CBF-QP, BC-MLP, DDPM-100, DDIM-8 and PIER-Flow — drive
+# the **same** 2000 scenarios of the evaluation family.  The evaluation seeds are disjoint from the
+# training seeds (`config.SEED_BASE`), so no learned policy has seen any of these cases.
+#
+# **Outcomes.** Each episode ends in exactly one outcome, checked after every 0.05 s step in this order:
+#
+# * *collision* — the robot disk (radius $R_{rob}=0.2$ m) touches an obstacle disk at any instant of
+#   the step (both move linearly over a step, so the closest approach is found in closed form: a
+#   *swept* check that a fast pass-through cannot slip through);
+# * *success* — the robot centre is within 0.1 m of the goal;
+# * *timeout* — 15 s have passed.  A timeout while standing still for the last 3 s is flagged
+#   *frozen* (the CBF's "freezing robot").
+#
+# **Metrics.** Rates are fractions of the $n$ episodes with a 95 % Wilson score interval
+# $$\frac{\hat p + \frac{z^2}{2n} \pm z\sqrt{\frac{\hat p(1-\hat p)}{n} + \frac{z^2}{4n^2}}}{1 + \frac{z^2}{n}},\qquad z = 1.96;$$
+# the minimum clearance is the mean over episodes of the smallest surface distance of the episode;
+# the latency is the single-query decision time of the latency protocol (`pierflow.latency`): warm
+# up, then time `controller.plan(view)` along the controller's own closed-loop episodes.
+#
+# **How it runs fast.** Learned controllers step all episodes in lockstep with one batched network call
+# per planning instant (`sim.run_batch`); MPC and CBF episodes run in parallel processes.  Batching is
+# only an evaluation speed-up: latency is measured single-query, beside the run.
 
-Six controllers — the MPC expert, a reactive CBF-QP, BC-MLP, DDPM-100, DDIM-8 and PIER-Flow — drive
-the **same** 2000 scenarios of the evaluation family.  The evaluation seeds are disjoint from the
-training seeds (`config.SEED_BASE`), so no learned policy has seen any of these cases.
+# %%
+# pierflow: the shared header of every chapter
+# %matplotlib inline
+import numpy as np
+import matplotlib.pyplot as plt
+import pierflow
+from pierflow import book
+book.setup()
 
-**Outcomes.** Each episode ends in exactly one outcome, checked after every 0.05 s step in this order:
+# %% [markdown]
+# ## The shipped run
+#
+# `data/results/benchmark.json` is the reference run made with
+# `python -m pierflow bench --controllers pierflow,mpc,cbf,bc,ddpm,ddim --episodes 2000 --seed 0 --out data/results/benchmark.json`.
 
-* *collision* — the robot disk (radius $R_{rob}=0.2$ m) touches an obstacle disk at any instant of
-  the step (both move linearly over a step, so the closest approach is found in closed form: a
-  *swept* check that a fast pass-through cannot slip through);
-* *success* — the robot centre is within 0.1 m of the goal;
-* *timeout* — 15 s have passed.  A timeout while standing still for the last 3 s is flagged
-  *frozen* (the CBF's "freezing robot").
-
-**Metrics.** Rates are fractions of the $n$ episodes with a 95 % Wilson score interval
-$$\frac{\hat p + \frac{z^2}{2n} \pm z\sqrt{\frac{\hat p(1-\hat p)}{n} + \frac{z^2}{4n^2}}}{1 + \frac{z^2}{n}},\qquad z = 1.96;$$
-the minimum clearance is the mean over episodes of the smallest surface distance of the episode;
-the latency is the single-query decision time of the latency protocol (`pierflow.latency`): warm
-up, then time `controller.plan(view)` along the controller's own closed-loop episodes.
-
-**How it runs fast.** Learned controllers step all episodes in lockstep with one batched network call
-per planning instant (`sim.run_batch`); MPC and CBF episodes run in parallel processes.  Batching is
-only an evaluation speed-up: latency is measured single-query, beside the run.
-"""),
-("md", r"""
-## The shipped run
-
-`data/results/benchmark.json` is the reference run made with
-`python -m pierflow bench --controllers pierflow,mpc,cbf,bc,ddpm,ddim --episodes 2000 --seed 0 --out data/results/benchmark.json`.
-"""),
-("code", """from pathlib import Path
+# %%
+from pathlib import Path
 from IPython.display import Markdown, display
 from pierflow import bench, viz_bench
 
 shipped = bench.load_results(bench.SHIPPED) if Path(bench.SHIPPED).exists() else None
 if shipped is None:
-    print(f"{bench.SHIPPED} is missing: make it with\\n  python -m pierflow bench "
+    print(f"{bench.SHIPPED} is missing: make it with\n  python -m pierflow bench "
           "--controllers pierflow,mpc,cbf,bc,ddpm,ddim --episodes 2000 --out data/results/benchmark.json "
           "--md data/results/benchmark.md --figure data/results/success_vs_latency.png")
 else:
-    display(Markdown(viz_bench.markdown_table(shipped)))"""),
-("md", r"""
-Success against latency, on a log scale: the further up and left, the better.  The crosses are the
-paper's numbers (an RTX 3090 workstation; ours are measured on this machine's CPU).  The right panel
-splits the failures: collisions, timeouts, and frozen timeouts.
-"""),
-("code", """if shipped is not None:
-    viz_bench.figure_benchmark(shipped);"""),
-("md", r"""
-## How sure are we?  Wilson intervals and the number of episodes
+    display(Markdown(viz_bench.markdown_table(shipped)))
 
-With 2000 episodes a success rate near 98 % is known to within about ±0.6 percentage points.  Two
-controllers whose intervals overlap are not clearly different.  How many episodes would it take to
-separate the paper's PIER-Flow (98.85 %) from its MPC (97.45 %)?
-"""),
-("code", """from pierflow.stats import wilson
+# %% [markdown]
+# Success against latency, on a log scale: the further up and left, the better.  The crosses are the
+# paper's numbers (an RTX 3090 workstation; ours are measured on this machine's CPU).  The right panel
+# splits the failures: collisions, timeouts, and frozen timeouts.
+
+# %%
+if shipped is not None:
+    viz_bench.figure_benchmark(shipped);
+
+# %% [markdown]
+# ## How sure are we?  Wilson intervals and the number of episodes
+#
+# With 2000 episodes a success rate near 98 % is known to within about ±0.6 percentage points.  Two
+# controllers whose intervals overlap are not clearly different.  How many episodes would it take to
+# separate the paper's PIER-Flow (98.85 %) from its MPC (97.45 %)?
+
+# %%
+from pierflow.stats import wilson
 
 for n in (100, 500, 2000, 10000):
     a, b = wilson(round(0.9885 * n), n), wilson(round(0.9745 * n), n)
-    print(f"n = {n:>5}: PIER-Flow {a}, MPC {b}, separated: {a[0] > b[1]}")"""),
-("md", r"""
-## A live benchmark
+    print(f"n = {n:>5}: PIER-Flow {a}, MPC {b}, separated: {a[0] > b[1]}")
 
-The same code on a few cases (quick mode: eight; otherwise 200).  Controllers whose weights are
-missing are skipped with a note.  In quick mode DDPM is left out: its 100 network calls per decision
-make even eight episodes take minutes on a CPU (that cost is the point of the paper).  Each line reports the outcomes, the clearance, the single-query
-latency and the wall time of the evaluation.
-"""),
-("code", """names = bench.available(book.scale(["pierflow", "mpc", "cbf", "bc", "ddpm", "ddim"],
+# %% [markdown]
+# ## A live benchmark
+#
+# The same code on a few cases (quick mode: eight; otherwise 200).  Controllers whose weights are
+# missing are skipped with a note.  In quick mode DDPM is left out: its 100 network calls per decision
+# make even eight episodes take minutes on a CPU (that cost is the point of the paper).  Each line reports the outcomes, the clearance, the single-query
+# latency and the wall time of the evaluation.
+
+# %%
+names = bench.available(book.scale(["pierflow", "mpc", "cbf", "bc", "ddpm", "ddim"],
                                     ["pierflow", "mpc", "cbf", "bc", "ddim"]))
 cases, source = bench.evaluation_suite(book.scale(200, 8), seed=0)
 live = bench.run(names, cases, source, workers=2, latency_queries=book.scale(200, 25), progress=False)
-display(Markdown(viz_bench.markdown_table(live, paper=False)))"""),
-("code", """viz_bench.figure_benchmark(live);"""),
-("md", r"""
-## Looking at the failures
+display(Markdown(viz_bench.markdown_table(live, paper=False)))
 
-A rate says how often; a picture says why.  We replay failed episodes of one controller (the
-replays are deterministic: the latent bank of PIER-Flow and the noise bank of the diffusion
-policies are fixed) and draw them: the robot's path, the obstacles' tracks, the outcome.  Take the
-shipped run when it exists, else the live one.
-"""),
-("code", """doc = shipped or live
+# %%
+viz_bench.figure_benchmark(live);
+
+# %% [markdown]
+# ## Looking at the failures
+#
+# A rate says how often; a picture says why.  We replay failed episodes of one controller (the
+# replays are deterministic: the latent bank of PIER-Flow and the noise bank of the diffusion
+# policies are fixed) and draw them: the robot's path, the obstacles' tracks, the outcome.  Take the
+# shipped run when it exists, else the live one.
+
+# %%
+doc = shipped or live
 for name in viz_bench.ordered(doc["controllers"]):
     fails = viz_bench.failed_episodes(doc, name)
     print(f"{viz_bench.label(name):>10}: {len(fails)} failed -", ", ".join(
-        f"{r['scenario']} ({r['outcome']})" for r in fails[:4]), "..." if len(fails) > 4 else "")"""),
-("code", """if "mpc" in doc["controllers"]:
+        f"{r['scenario']} ({r['outcome']})" for r in fails[:4]), "..." if len(fails) > 4 else "")
+
+# %%
+if "mpc" in doc["controllers"]:
     for name in viz_bench.ordered(doc["controllers"]):
         if name != "mpc":
-            print(f"{viz_bench.label(name):>10} vs MPC (outcome, MPC outcome): {viz_bench.cross_outcomes(doc, name, 'mpc')}")"""),
-("code", """who = next((n for n in ("pierflow", "bc", "ddim", "mpc", "cbf") if n in names and viz_bench.failed_episodes(doc, n)), None)
+            print(f"{viz_bench.label(name):>10} vs MPC (outcome, MPC outcome): {viz_bench.cross_outcomes(doc, name, 'mpc')}")
+
+# %%
+who = next((n for n in ("pierflow", "bc", "ddim", "mpc", "cbf") if n in names and viz_bench.failed_episodes(doc, n)), None)
 if who is None:
     print("no failed episodes to show")
 else:
@@ -102,28 +137,29 @@ else:
     cases_f, results_f = bench.rerun(rows, who)
     print(f"{viz_bench.label(who)}: replayed outcomes", [r.outcome for r in results_f],
           "recorded", [r["outcome"] for r in rows])
-    viz_bench.draw_failures(cases_f, who, results_f);"""),
-("md", r"""
-The same cases under the expert: does the MPC get through where the learned policy did not?  A case
-the expert fails too is hard; one it solves points at a gap in what was learned.
-"""),
-("code", """if who is not None and "mpc" in names and who != "mpc":
+    viz_bench.draw_failures(cases_f, who, results_f);
+
+# %% [markdown]
+# The same cases under the expert: does the MPC get through where the learned policy did not?  A case
+# the expert fails too is hard; one it solves points at a gap in what was learned.
+
+# %%
+if who is not None and "mpc" in names and who != "mpc":
     _, results_mpc = bench.rerun(rows, "mpc")
     print("MPC on the same cases:", [r.outcome for r in results_mpc])
-    viz_bench.draw_failures(cases_f, "mpc", results_mpc);"""),
-("md", r"""
-## Exercises
+    viz_bench.draw_failures(cases_f, "mpc", results_mpc);
 
-1. Rerun the live benchmark with 500 cases.  Which differences between controllers survive the
-   Wilson intervals?
-2. Make a harder family: edit a copy of `scenarios.sample` to use five obstacles, write 200 cases
-   with `scenarios.save`, and benchmark them with `python -m pierflow bench --scenarios FILE`.
-   Which controller degrades most?
-3. The latency column is single-query.  Time `controller.plan_batch` on 2000 views at once and
-   compute the *throughput* per decision.  Why is that not the number a robot cares about?
-4. Replay a CBF timeout and plot its speed over time.  Where does it freeze, and which constraint is
-   active?
-5. Change `--threads` of `python -m pierflow latency` from 1 to 2 for PIER-Flow and DDPM.  Which one
-   gains, and why?
-"""),
-])
+# %% [markdown]
+# ## Exercises
+#
+# 1. Rerun the live benchmark with 500 cases.  Which differences between controllers survive the
+#    Wilson intervals?
+# 2. Make a harder family: edit a copy of `scenarios.sample` to use five obstacles, write 200 cases
+#    with `scenarios.save`, and benchmark them with `python -m pierflow bench --scenarios FILE`.
+#    Which controller degrades most?
+# 3. The latency column is single-query.  Time `controller.plan_batch` on 2000 views at once and
+#    compute the *throughput* per decision.  Why is that not the number a robot cares about?
+# 4. Replay a CBF timeout and plot its speed over time.  Where does it freeze, and which constraint is
+#    active?
+# 5. Change `--threads` of `python -m pierflow latency` from 1 to 2 for PIER-Flow and DDPM.  Which one
+#    gains, and why?

@@ -1,29 +1,50 @@
-from nbgen import write
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
 
-write(__file__, [
-("md", r"""
-# 09 · Ablations: what each part of PIER-Flow is worth
+# %% [markdown]
+# # 09 · Ablations: what each part of PIER-Flow is worth
+#
+# Four questions, each answered by changing **one** setting of the reference policy (M = 2 candidates,
+# k = 1 Euler step, E = 2 executed commands, selector on) and rerunning the benchmark's scenarios:
+#
+# 1. **Integration steps** (the paper's Fig. 5).  The policy solves the flow ODE
+#    $\frac{d\mathbf z_\tau}{d\tau} = \mathbf v_\theta(\mathbf z_\tau, \tau, \mathbf S_t)$ from noise
+#    ($\tau=0$) to data ($\tau=1$).  With $k$ Euler steps of size $1/k$,
+#    $$\mathbf z_{(i+1)/k} = \mathbf z_{i/k} + \tfrac1k\,\mathbf v_\theta(\mathbf z_{i/k}, i/k, \mathbf S_t),\qquad i = 0,\dots,k-1.$$
+#    A perfectly straight (rectified) flow needs one step; more steps cost $k$ network calls.
+# 2. **The physics-informed loss** (Table IV): the policy trained with
+#    $\mathcal L_{flow} + \lambda_{phys}\mathcal L_{state}$ (Eq. 9), where $\mathcal L_{state}$ compares
+#    the kinematic rollouts (Eq. 2) of the reconstructed and expert chunks, against the same network
+#    trained with $\mathcal L_{flow}$ (Eq. 6) alone.
+# 3. **Candidates** (beyond the paper): $M \in \{1, 2, 4, 8\}$ latents of the fixed bank, integrated as
+#    one batch, scored by the feasibility selector (Eq. 10).
+# 4. **The selector** (beyond the paper): on, or off (always the noise-mean candidate $\mathbf z_0 = 0$).
+#
+# `python -m pierflow ablate --md data/results/ablations.md --figure data/results/ablations.png --out data/results/ablations.json`
+# runs all four on the benchmark's evaluation cases.
 
-Four questions, each answered by changing **one** setting of the reference policy (M = 2 candidates,
-k = 1 Euler step, E = 2 executed commands, selector on) and rerunning the benchmark's scenarios:
+# %%
+# pierflow: the shared header of every chapter
+# %matplotlib inline
+import numpy as np
+import matplotlib.pyplot as plt
+import pierflow
+from pierflow import book
+book.setup()
 
-1. **Integration steps** (the paper's Fig. 5).  The policy solves the flow ODE
-   $\frac{d\mathbf z_\tau}{d\tau} = \mathbf v_\theta(\mathbf z_\tau, \tau, \mathbf S_t)$ from noise
-   ($\tau=0$) to data ($\tau=1$).  With $k$ Euler steps of size $1/k$,
-   $$\mathbf z_{(i+1)/k} = \mathbf z_{i/k} + \tfrac1k\,\mathbf v_\theta(\mathbf z_{i/k}, i/k, \mathbf S_t),\qquad i = 0,\dots,k-1.$$
-   A perfectly straight (rectified) flow needs one step; more steps cost $k$ network calls.
-2. **The physics-informed loss** (Table IV): the policy trained with
-   $\mathcal L_{flow} + \lambda_{phys}\mathcal L_{state}$ (Eq. 9), where $\mathcal L_{state}$ compares
-   the kinematic rollouts (Eq. 2) of the reconstructed and expert chunks, against the same network
-   trained with $\mathcal L_{flow}$ (Eq. 6) alone.
-3. **Candidates** (beyond the paper): $M \in \{1, 2, 4, 8\}$ latents of the fixed bank, integrated as
-   one batch, scored by the feasibility selector (Eq. 10).
-4. **The selector** (beyond the paper): on, or off (always the noise-mean candidate $\mathbf z_0 = 0$).
-
-`python -m pierflow ablate --md data/results/ablations.md --figure data/results/ablations.png --out data/results/ablations.json`
-runs all four on the benchmark's evaluation cases.
-"""),
-("code", """import json
+# %%
+import json
 from pathlib import Path
 from IPython.display import Markdown, display
 from pierflow import ablate, bench, viz_bench
@@ -34,17 +55,21 @@ abl = json.loads(SHIPPED.read_text()) if SHIPPED.exists() else None
 if abl is None:
     print(f"{SHIPPED} is missing: make it with  python -m pierflow ablate --out {SHIPPED}")
 else:
-    display(Markdown(viz_bench.ablation_markdown(abl)))"""),
-("code", """if abl is not None:
-    viz_bench.figure_ablations(abl);"""),
-("md", r"""
-## What more Euler steps do to one decision
+    display(Markdown(viz_bench.ablation_markdown(abl)))
 
-Take one planning instant of an evaluation case and draw the M = 8 candidates with k = 1 and with
-k = 10.  If the learned flow were perfectly straight the two sets would coincide; where they differ
-the single step lands somewhere else than the integrated ODE.
-"""),
-("code", """from pierflow import scenarios, sim, viz
+# %%
+if abl is not None:
+    viz_bench.figure_ablations(abl);
+
+# %% [markdown]
+# ## What more Euler steps do to one decision
+#
+# Take one planning instant of an evaluation case and draw the M = 8 candidates with k = 1 and with
+# k = 10.  If the learned flow were perfectly straight the two sets would coincide; where they differ
+# the single step lands somewhere else than the integrated ODE.
+
+# %%
+from pierflow import scenarios, sim, viz
 from pierflow.controller import View
 
 have_policy = bench.available(["pierflow"]) == ["pierflow"]
@@ -59,40 +84,41 @@ if have_policy:
         viz.draw_scenario(case, ax=ax, title=f"k = {k}: 8 candidates, chosen {plan.info['chosen']}")
         for m, cand in enumerate(plan.info["candidates"]):
             viz.draw_chunk(cand, case.start[:3], ax=ax, alpha=1.0 if m == plan.info["chosen"] else 0.3,
-                           color="tab:purple" if m == plan.info["chosen"] else "tab:gray")"""),
-("md", r"""
-## A live ablation
+                           color="tab:purple" if m == plan.info["chosen"] else "tab:gray")
 
-The step and candidate sweeps on a few cases (quick mode: a dozen).  The rates on so few cases are
-coarse (look at the intervals); the latency trend is already clear: one network call per Euler step.
-"""),
-("code", """if have_policy:
+# %% [markdown]
+# ## A live ablation
+#
+# The step and candidate sweeps on a few cases (quick mode: a dozen).  The rates on so few cases are
+# coarse (look at the intervals); the latency trend is already clear: one network call per Euler step.
+
+# %%
+if have_policy:
     cases, source = bench.evaluation_suite(book.scale(200, 12), seed=0)
     live = ablate.run(cases, source, groups=("steps", "candidates"), steps=(1, 5, 10), candidates=(1, 2, 8),
                       latency_queries=book.scale(200, 25), progress=False)
     display(Markdown(viz_bench.ablation_markdown(live)))
-    viz_bench.figure_ablations(live);"""),
-("md", r"""
-## Reading the results
+    viz_bench.figure_ablations(live);
 
-* If success does not improve with k, the single step is already as good as the integrated ODE:
-  the learned velocity field is nearly straight along the paths that matter — the design argument of
-  the paper.  More steps can even hurt: an ODE integrated accurately lands on the *learned* data
-  distribution, errors included, while a single step from the noise mean lands near its conditional
-  mean.
-* The physics loss is a small effect in simulation (the paper reports 98.10 % versus 98.85 %); its
-  job is kinematic consistency of the chunk, which matters most where the chassis is not the model.
-* More candidates give the selector more choice at a cost that grows slowly: M rows in one batch.
-
-## Exercises
-
-1. Run `python -m pierflow ablate --only steps --steps 1,2,3,4` on 500 cases.  Where does the
-   success curve flatten?
-2. Change the latent seed of the bank (`load_controller("pierflow", latent_seed=1)`).  How much do
-   the M = 2 results move?  What does that say about the interval you should quote?
-3. With the selector off, PIER-Flow always executes the noise-mean candidate.  Find a case where the
-   selector changes the outcome and draw both candidates at the decisive instant.
-4. Train the action-only model with a different seed.  Is the Table IV gap larger than the seed-to-seed
-   spread?
-"""),
-])
+# %% [markdown]
+# ## Reading the results
+#
+# * If success does not improve with k, the single step is already as good as the integrated ODE:
+#   the learned velocity field is nearly straight along the paths that matter — the design argument of
+#   the paper.  More steps can even hurt: an ODE integrated accurately lands on the *learned* data
+#   distribution, errors included, while a single step from the noise mean lands near its conditional
+#   mean.
+# * The physics loss is a small effect in simulation (the paper reports 98.10 % versus 98.85 %); its
+#   job is kinematic consistency of the chunk, which matters most where the chassis is not the model.
+# * More candidates give the selector more choice at a cost that grows slowly: M rows in one batch.
+#
+# ## Exercises
+#
+# 1. Run `python -m pierflow ablate --only steps --steps 1,2,3,4` on 500 cases.  Where does the
+#    success curve flatten?
+# 2. Change the latent seed of the bank (`load_controller("pierflow", latent_seed=1)`).  How much do
+#    the M = 2 results move?  What does that say about the interval you should quote?
+# 3. With the selector off, PIER-Flow always executes the noise-mean candidate.  Find a case where the
+#    selector changes the outcome and draw both candidates at the decisive instant.
+# 4. Train the action-only model with a different seed.  Is the Table IV gap larger than the seed-to-seed
+#    spread?

@@ -1,29 +1,50 @@
-from nbgen import write
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
 
-write(__file__, [
-("md", r"""
-# 10 · Emulated edge deployment: LiDAR, latency and asynchronous action chunking
+# %% [markdown]
+# # 10 · Emulated edge deployment: LiDAR, latency and asynchronous action chunking
+#
+# Section VI of the paper takes PIER-Flow off the workstation and onto a ROSMASTER X3 with an
+# RPLIDAR-S2 and a Jetson Orin Nano.  Two things change there, and both are about **time**:
+#
+# * the planner no longer sees the simulator's exact obstacle list, but a LiDAR scan turned into
+#   obstacles by a small tracking module, ten times a second;
+# * every decision takes real time on a small computer: ≈ 5.3 ms for PIER-Flow, 69–85 ms on average
+#   for the MPC with a tail to 454 ms, ≈ 692 ms for DDIM (Table III).
+#
+# This chapter emulates that deployment in software, so that we can watch **latency become dead time and
+# dead time become collisions**.  Everything runs through `pierflow.deploy` (the event loop),
+# `pierflow.lidar` (the perception pipeline) and `pierflow.scene` (the meshcat animation); the chassis,
+# the collision checks and the outcomes are the simulator's own (`pierflow.sim.BatchSim`).
+#
+# | stage | rate | what happens |
+# |---|---|---|
+# | LiDAR frame | $f_{plan}$ = 10 Hz | scan → points → NMS clusters → tracks → obstacles $(n, 5)$ |
+# | planner | once per free frame | `controller.plan(view)`; usable at $t_f + L$ |
+# | chassis | $f_{ctrl}$ = 20 Hz | executes the buffered command stamped for this tick, or brakes |
 
-Section VI of the paper takes PIER-Flow off the workstation and onto a ROSMASTER X3 with an
-RPLIDAR-S2 and a Jetson Orin Nano.  Two things change there, and both are about **time**:
+# %%
+# pierflow: the shared header of every chapter
+# %matplotlib inline
+import numpy as np
+import matplotlib.pyplot as plt
+import pierflow
+from pierflow import book
+book.setup()
 
-* the planner no longer sees the simulator's exact obstacle list, but a LiDAR scan turned into
-  obstacles by a small tracking module, ten times a second;
-* every decision takes real time on a small computer: ≈ 5.3 ms for PIER-Flow, 69–85 ms on average
-  for the MPC with a tail to 454 ms, ≈ 692 ms for DDIM (Table III).
-
-This chapter emulates that deployment in software, so that we can watch **latency become dead time and
-dead time become collisions**.  Everything runs through `pierflow.deploy` (the event loop),
-`pierflow.lidar` (the perception pipeline) and `pierflow.scene` (the meshcat animation); the chassis,
-the collision checks and the outcomes are the simulator's own (`pierflow.sim.BatchSim`).
-
-| stage | rate | what happens |
-|---|---|---|
-| LiDAR frame | $f_{plan}$ = 10 Hz | scan → points → NMS clusters → tracks → obstacles $(n, 5)$ |
-| planner | once per free frame | `controller.plan(view)`; usable at $t_f + L$ |
-| chassis | $f_{ctrl}$ = 20 Hz | executes the buffered command stamped for this tick, or brakes |
-"""),
-("code", """from pierflow import deploy, lidar, scene, viz_deploy as vd
+# %%
+from pierflow import deploy, lidar, scene, viz_deploy as vd
 import torch
 torch.set_num_threads(1)
 ctrls = {}
@@ -33,177 +54,205 @@ for name in deploy.TABLE_CONTROLLERS:          # the paper's four: pierflow, mpc
     except Exception as exc:   # e.g. a checkpoint not trained yet: say so and go on
         print(f"{name:>8}: NOT AVAILABLE - {exc}")
 main = "pierflow" if "pierflow" in ctrls else "mpc"
-print("controllers:", ", ".join(ctrls), "| main example:", main)"""),
-("md", r"""
-## 1 · The timing diagram (Fig. 4), from a real run
+print("controllers:", ", ".join(ctrls), "| main example:", main)
 
-With $f_{ctrl} = 20$ Hz and $f_{plan} = 10$ Hz the chassis executes $E = f_{ctrl}/f_{plan} = 2$ commands of
-each chunk before the next chunk arrives.  The event rules of `pierflow.deploy`:
+# %% [markdown]
+# ## 1 · The timing diagram (Fig. 4), from a real run
+#
+# With $f_{ctrl} = 20$ Hz and $f_{plan} = 10$ Hz the chassis executes $E = f_{ctrl}/f_{plan} = 2$ commands of
+# each chunk before the next chunk arrives.  The event rules of `pierflow.deploy`:
+#
+# 1. A LiDAR frame arrives at $t_f$ (half a chassis period after a tick: the two loops have independent timers).
+# 2. If the planner is free, it plans from that frame. The plan is usable only at $t_{ready} = t_f + L$,
+#    $L$ its latency. Its commands are **timestamped**: $\mathbf u_h$ belongs to tick $t_{first} + h\,\Delta t$.
+# 3. At each tick the chassis takes the command stamped for *now*. When a new plan arrives it **replaces**
+#    the buffer; commands whose time has passed are **dropped**; an **empty buffer brakes** to zero —
+#    a stale command is never reused.
+# 4. While a plan is being computed the planner is busy: if $L > 100$ ms the next plan starts at the
+#    first frame after it finishes.
+#
+# The diagram below is drawn from the recorded trace of an actual run under the edge latency profile:
+# each chassis tick is coloured by the plan it executes and labelled with the chunk index $h$.
 
-1. A LiDAR frame arrives at $t_f$ (half a chassis period after a tick: the two loops have independent timers).
-2. If the planner is free, it plans from that frame. The plan is usable only at $t_{ready} = t_f + L$,
-   $L$ its latency. Its commands are **timestamped**: $\mathbf u_h$ belongs to tick $t_{first} + h\,\Delta t$.
-3. At each tick the chassis takes the command stamped for *now*. When a new plan arrives it **replaces**
-   the buffer; commands whose time has passed are **dropped**; an **empty buffer brakes** to zero —
-   a stale command is never reused.
-4. While a plan is being computed the planner is busy: if $L > 100$ ms the next plan starts at the
-   first frame after it finishes.
+# %%
+fast = deploy.deploy("single-dynamic", ctrls[main], latency="edge", controller_name=main)
+vd.plot_timing(fast, 0.0, 1.6);
 
-The diagram below is drawn from the recorded trace of an actual run under the edge latency profile:
-each chassis tick is coloured by the plan it executes and labelled with the chunk index $h$.
-"""),
-("code", """fast = deploy.deploy("single-dynamic", ctrls[main], latency="edge", controller_name=main)
-vd.plot_timing(fast, 0.0, 1.6);"""),
-("md", r"""
-PIER-Flow's ≈ 5 ms fits inside the 25 ms before the next tick, so every chunk starts at $h = 0$ and
-exactly $E = 2$ commands run from it. Now the MPC under its edge profile: a 70 ms plan arrives after one
-tick has gone by, so its $h = 0$ is stale on arrival and the robot executes $h = 1, 2$ — and a 300 ms
-tail sample keeps the planner busy for three frames, during which the robot drives on an ever older
-chunk. DDIM's 0.7 s leaves long stretches where the buffer runs dry and the chassis brakes (red hatching).
-"""),
-("code", """slow = {}
+# %% [markdown]
+# PIER-Flow's ≈ 5 ms fits inside the 25 ms before the next tick, so every chunk starts at $h = 0$ and
+# exactly $E = 2$ commands run from it. Now the MPC under its edge profile: a 70 ms plan arrives after one
+# tick has gone by, so its $h = 0$ is stale on arrival and the robot executes $h = 1, 2$ — and a 300 ms
+# tail sample keeps the planner busy for three frames, during which the robot drives on an ever older
+# chunk. DDIM's 0.7 s leaves long stretches where the buffer runs dry and the chassis brakes (red hatching).
+
+# %%
+slow = {}
 for name in [n for n in ("mpc", "ddim") if n in ctrls]:
     slow[name] = deploy.deploy("multi-dynamic", ctrls[name], latency="edge", controller_name=name)
     vd.plot_timing(slow[name], 0.0, 2.5)
     plt.show()
     c = slow[name].counts
     print(f"{name}: {c['plans']} plans, {c['busy_frames']} frames skipped while busy, "
-          f"{c['stale_dropped']} stale commands dropped, {c['brake_ticks']} brake ticks -> {slow[name].outcome}")"""),
-("code", """fig, axs = plt.subplots(1, 1 + len(slow), figsize=(5 * (1 + len(slow)), 3.4))
+          f"{c['stale_dropped']} stale commands dropped, {c['brake_ticks']} brake ticks -> {slow[name].outcome}")
+
+# %%
+fig, axs = plt.subplots(1, 1 + len(slow), figsize=(5 * (1 + len(slow)), 3.4))
 for ax, r in zip(np.atleast_1d(axs), [fast] + list(slow.values())):
     vd.plot_buffer(r, ax, t1=6.0)
-plt.tight_layout()"""),
-("md", r"""
-## 2 · The LiDAR pipeline, step by step
+plt.tight_layout()
 
-The paper's tracking module (Sec. VI-A): scans *"truncated to a valid range of 0.25 m to 3.0 m and
-transformed into the robot's odometry frame"*, *"Non-Maximum Suppression clustering with a spatial
-threshold of 0.5 m"*, and *"a temporal matching filter … utilizing an exponential moving average to
-smooth instantaneous velocity vectors"*. `pierflow.lidar` implements each stage:
+# %% [markdown]
+# ## 2 · The LiDAR pipeline, step by step
+#
+# The paper's tracking module (Sec. VI-A): scans *"truncated to a valid range of 0.25 m to 3.0 m and
+# transformed into the robot's odometry frame"*, *"Non-Maximum Suppression clustering with a spatial
+# threshold of 0.5 m"*, and *"a temporal matching filter … utilizing an exponential moving average to
+# smooth instantaneous velocity vectors"*. `pierflow.lidar` implements each stage:
+#
+# **Scan.** Beam $i$ leaves the robot centre $\mathbf p$ along $\mathbf d_i = (\cos(\theta + \phi_i), \sin(\theta + \phi_i))$.
+# It meets a disk (centre $\mathbf c$, radius $r$) at $s = b - \sqrt{b^2 - q}$ with $b = \mathbf d_i^\top(\mathbf c - \mathbf p)$,
+# $q = \lVert \mathbf c - \mathbf p\rVert^2 - r^2$, when $b^2 \ge q$; the nearest disk wins (occlusion). We add
+# Gaussian range noise $\sigma = 1$ cm and invalidate ranges outside $[0.25, 3.0]$ m. 720 beams (0.5°).
+#
+# **NMS clustering.** Every point is scored by its neighbours within 0.5 m; the best unassigned point
+# keeps its 0.5 m neighbourhood as one cluster and suppresses it; repeat. Clusters under 3 points are clutter.
+#
+# **Centre and radius.** A cluster is only the *visible arc*: its mean sits in front of the centre. We
+# fit the circle by Gauss–Newton on $\sum_i (\lVert \mathbf p_i - \mathbf c\rVert - r)^2 + (r - 0.25)^2$
+# (the weak prior keeps short arcs well posed): the radius is **estimated**, not assumed.
+#
+# **Tracking.** Detections are matched to the tracks' constant-velocity predictions (global nearest
+# neighbour, 0.5 m gate); a matched track updates $\mathbf v \leftarrow \alpha\,\mathbf v_{inst} + (1-\alpha)\,\mathbf v$,
+# $\alpha = 0.3$, $\mathbf v_{inst} = (\mathbf z_t - \mathbf z_{t-1})/\Delta t$. The result is an
+# $(n, 5)$ array $[x, y, v_x, v_y, r]$ that goes into the *same* observation builder as the simulator's truth.
 
-**Scan.** Beam $i$ leaves the robot centre $\mathbf p$ along $\mathbf d_i = (\cos(\theta + \phi_i), \sin(\theta + \phi_i))$.
-It meets a disk (centre $\mathbf c$, radius $r$) at $s = b - \sqrt{b^2 - q}$ with $b = \mathbf d_i^\top(\mathbf c - \mathbf p)$,
-$q = \lVert \mathbf c - \mathbf p\rVert^2 - r^2$, when $b^2 \ge q$; the nearest disk wins (occlusion). We add
-Gaussian range noise $\sigma = 1$ cm and invalidate ranges outside $[0.25, 3.0]$ m. 720 beams (0.5°).
-
-**NMS clustering.** Every point is scored by its neighbours within 0.5 m; the best unassigned point
-keeps its 0.5 m neighbourhood as one cluster and suppresses it; repeat. Clusters under 3 points are clutter.
-
-**Centre and radius.** A cluster is only the *visible arc*: its mean sits in front of the centre. We
-fit the circle by Gauss–Newton on $\sum_i (\lVert \mathbf p_i - \mathbf c\rVert - r)^2 + (r - 0.25)^2$
-(the weak prior keeps short arcs well posed): the radius is **estimated**, not assumed.
-
-**Tracking.** Detections are matched to the tracks' constant-velocity predictions (global nearest
-neighbour, 0.5 m gate); a matched track updates $\mathbf v \leftarrow \alpha\,\mathbf v_{inst} + (1-\alpha)\,\mathbf v$,
-$\alpha = 0.3$, $\mathbf v_{inst} = (\mathbf z_t - \mathbf z_{t-1})/\Delta t$. The result is an
-$(n, 5)$ array $[x, y, v_x, v_y, r]$ that goes into the *same* observation builder as the simulator's truth.
-"""),
-("code", """sc = deploy.scenario("multi-dynamic")
+# %%
+sc = deploy.scenario("multi-dynamic")
 per = lidar.Perception(rng=np.random.default_rng(0))
 pose = np.array([0.6, 0.4, np.pi / 4])                 # the robot part-way along the course
 for k in range(6):                                     # six frames: the EMA needs a few to settle
     est = per.frame(1.0 + 0.1 * k, pose, sc.obstacles_at(1.0 + 0.1 * k))
 vd.plot_pipeline(per.last)
 plt.tight_layout()
-print(lidar.evaluate_frame(pose, est, per.last["truth"]))"""),
-("md", r"""
-Over a whole run the errors are recorded at every frame against the ground truth. The centre
-error is a couple of centimetres; the velocity error is largest when a track is young (its first
-velocity is a single noisy difference) and while the EMA catches up with a moving obstacle.
-"""),
-("code", """vd.plot_perception_errors(slow.get("mpc", fast))
+print(lidar.evaluate_frame(pose, est, per.last["truth"]))
+
+# %% [markdown]
+# Over a whole run the errors are recorded at every frame against the ground truth. The centre
+# error is a couple of centimetres; the velocity error is largest when a track is young (its first
+# velocity is a single noisy difference) and while the EMA catches up with a moving obstacle.
+
+# %%
+vd.plot_perception_errors(slow.get("mpc", fast))
 plt.tight_layout()
-print(slow.get("mpc", fast).perception)"""),
-("md", r"""
-The 0.5 m threshold has a price: two obstacles whose surfaces come closer than 0.5 m fall into one
-NMS neighbourhood and come out as one wrong blob (its fitted radius hits the 0.5 m bound). On the real
-robot, and here, that is a failure mode of the perception, not of the planner.
-"""),
-("code", """pose0 = np.zeros(3)
+print(slow.get("mpc", fast).perception)
+
+# %% [markdown]
+# The 0.5 m threshold has a price: two obstacles whose surfaces come closer than 0.5 m fall into one
+# NMS neighbourhood and come out as one wrong blob (its fitted radius hits the 0.5 m bound). On the real
+# robot, and here, that is a failure mode of the perception, not of the planner.
+
+# %%
+pose0 = np.zeros(3)
 for gap in (0.7, 0.1):
     two = np.array([[2.0, -(0.25 + gap / 2), 0, 0, 0.25], [2.0, 0.25 + gap / 2, 0, 0, 0.25]])
     dets, _ = lidar.detect(pose0, lidar.scan(pose0, two, noise=0.0))
-    print(f"surfaces {gap:.1f} m apart -> detections [x, y, r]:", np.round(dets, 2).tolist())"""),
-("md", r"""
-## 3 · The edge latency models (Table III)
+    print(f"surfaces {gap:.1f} m apart -> detections [x, y, r]:", np.round(dets, 2).tolist())
 
-We cannot run a Jetson here, so `--latency edge` draws each decision's latency from a model fitted to
-Table III, per controller and scenario: a **shifted log-normal** $L = s + e^{\mu + \sigma z}$, $z \sim \mathcal N(0,1)$,
-whose mean is the row's mean and whose 99th percentile is the row's maximum (the largest of the ~100
-frames of a run). The floor $s$ is a fraction of the mean (0.8 for the fixed-work network passes and the QP,
-0.9 for DDIM, 0.5 for the MPC, whose iteration count varies). Solving
-$\mu + \sigma^2/2 = \ln(\bar L - s)$ and $\mu + z_{0.99}\sigma = \ln(L_{max} - s)$ gives
-$\sigma = z_{0.99} - \sqrt{z_{0.99}^2 - 2\ln\frac{L_{max}-s}{\bar L - s}}$. `--latency live` instead uses the
-controller's measured compute time on this machine.
-"""),
-("code", """for name in deploy.EDGE_TABLE:
+# %% [markdown]
+# ## 3 · The edge latency models (Table III)
+#
+# We cannot run a Jetson here, so `--latency edge` draws each decision's latency from a model fitted to
+# Table III, per controller and scenario: a **shifted log-normal** $L = s + e^{\mu + \sigma z}$, $z \sim \mathcal N(0,1)$,
+# whose mean is the row's mean and whose 99th percentile is the row's maximum (the largest of the ~100
+# frames of a run). The floor $s$ is a fraction of the mean (0.8 for the fixed-work network passes and the QP,
+# 0.9 for DDIM, 0.5 for the MPC, whose iteration count varies). Solving
+# $\mu + \sigma^2/2 = \ln(\bar L - s)$ and $\mu + z_{0.99}\sigma = \ln(L_{max} - s)$ gives
+# $\sigma = z_{0.99} - \sqrt{z_{0.99}^2 - 2\ln\frac{L_{max}-s}{\bar L - s}}$. `--latency live` instead uses the
+# controller's measured compute time on this machine.
+
+# %%
+for name in deploy.EDGE_TABLE:
     m = deploy.edge_model(name, "multi-dynamic")
     d = m.describe()
     print(f"{name:>8}: shift {d['shift_ms']:7.2f} ms  sigma {d['sigma']:.3f}  median {d['p50_ms']:7.2f}  "
-          f"mean {m.mean():7.2f}  p99 {d['p99_ms']:7.2f} ms   ({d['source'].split(', ')[-1]})")"""),
-("md", r"""
-## 4 · The four scenarios under the edge profile (Table III analogue)
+          f"mean {m.mean():7.2f}  p99 {d['p99_ms']:7.2f} ms   ({d['source'].split(', ')[-1]})")
 
-Four deterministic cases in the spirit of Sec. VI-B, each a 4.2 m start–goal line like the evaluation
-family: **single static** (one obstacle almost on the line), **multi static** (two on the line, one
-closing the left gap), **single dynamic** (one obstacle crossing at 0.5 m/s), **multi dynamic** (three
-crossing from alternating sides). Every controller sees the world only through the LiDAR pipeline and
-plans at 10 Hz under its edge latency. (The shipped table `data/results/deploy/table.md` was made by
-`python -m pierflow deploy --all --out data/results/deploy/table.json --html data/results/deploy/scene.html`.)
-"""),
-("code", """from IPython.display import Markdown, display
+# %% [markdown]
+# ## 4 · The four scenarios under the edge profile (Table III analogue)
+#
+# Four deterministic cases in the spirit of Sec. VI-B, each a 4.2 m start–goal line like the evaluation
+# family: **single static** (one obstacle almost on the line), **multi static** (two on the line, one
+# closing the left gap), **single dynamic** (one obstacle crossing at 0.5 m/s), **multi dynamic** (three
+# crossing from alternating sides). Every controller sees the world only through the LiDAR pipeline and
+# plans at 10 Hz under its edge latency. (The shipped table `data/results/deploy/table.md` was made by
+# `python -m pierflow deploy --all --out data/results/deploy/table.json --html data/results/deploy/scene.html`.)
+
+# %%
+from IPython.display import Markdown, display
 table = deploy.run_table(list(ctrls), latency="edge", seed=0)
-display(Markdown(deploy.table_markdown(table["rows"], table["unavailable"])))"""),
-("code", """vd.plot_trajectories(table["runs"], deploy.SCENARIOS)
-plt.tight_layout()"""),
-("code", """vd.plot_latency_cdf(table["runs"]);"""),
-("md", r"""
-PIER-Flow's CDF is the near-vertical line of the paper's Fig. 6; the MPC's bends into a long tail that
-crosses the 100 ms planning period; DDIM lives entirely beyond it. On this machine (`--latency live`)
-the same controllers are much faster — which is exactly why a simulation benchmark alone can hide the
-deployment problem:
-"""),
-("code", """for name in ctrls:
+display(Markdown(deploy.table_markdown(table["rows"], table["unavailable"])))
+
+# %%
+vd.plot_trajectories(table["runs"], deploy.SCENARIOS)
+plt.tight_layout()
+
+# %%
+vd.plot_latency_cdf(table["runs"]);
+
+# %% [markdown]
+# PIER-Flow's CDF is the near-vertical line of the paper's Fig. 6; the MPC's bends into a long tail that
+# crosses the 100 ms planning period; DDIM lives entirely beyond it. On this machine (`--latency live`)
+# the same controllers are much faster — which is exactly why a simulation benchmark alone can hide the
+# deployment problem:
+
+# %%
+for name in ctrls:
     r = deploy.deploy("multi-dynamic", ctrls[name], latency="live", controller_name=name)
     lat = pierflow.stats.summarize_ms(r.latency_ms)
     print(f"{name:>8} live: {r.outcome:9s} mean {lat['mean']:7.2f} ms  max {lat['max']:7.2f} ms   "
-          f"(edge: {table['runs'][('multi-dynamic', name)].outcome})")"""),
-("md", r"""
-How much dead time can a controller take? Replace the latency model by a constant $L$ and sweep it on the
-multi-dynamic case: the minimum clearance shrinks as the robot executes ever older commands while the
-obstacles move on ($\approx L \cdot v_{rel}$ of position error), until the margin is gone.
-"""),
-("code", """rows = []
+          f"(edge: {table['runs'][('multi-dynamic', name)].outcome})")
+
+# %% [markdown]
+# How much dead time can a controller take? Replace the latency model by a constant $L$ and sweep it on the
+# multi-dynamic case: the minimum clearance shrinks as the robot executes ever older commands while the
+# obstacles move on ($\approx L \cdot v_{rel}$ of position error), until the margin is gone.
+
+# %%
+rows = []
 for L in book.scale([5, 50, 100, 200, 300, 450, 700], [5, 200, 700]):
     for name in [n for n in (main, "mpc") if n in ctrls]:
         r = deploy.deploy("multi-dynamic", ctrls[name], latency=deploy.Constant(L), controller_name=name)
         rows.append({"controller": name, "latency_ms": L, "outcome": r.outcome, "min_clearance_m": r.min_clearance_m})
 vd.plot_faults(rows, x="latency_ms", title="constant planning latency (multi-dynamic)")
-plt.xscale("log")"""),
-("md", r"""
-## 5 · The meshcat animation
+plt.xscale("log")
 
-`pierflow.scene` draws the run in meshcat: the chassis with its four mecanum wheels, the obstacles as
-cylinders with their inflated safety ring, the goal, the trail, and each plan's candidate chunks rolled
-out with Eq. (2) from the pose of its frame — the **selected** one green, the **rejected** ones red —
-visible from the tick the plan became usable until the next one replaced it. `static_html()` packs the
-viewer and the animation into one page that needs no server (drag to orbit; *Open Controls → Animations*
-to pause or scrub).
-"""),
-("code", """anim_run = deploy.deploy("multi-dynamic", ctrls[main], latency="edge", keep_plans=True, controller_name=main)
+# %% [markdown]
+# ## 5 · The meshcat animation
+#
+# `pierflow.scene` draws the run in meshcat: the chassis with its four mecanum wheels, the obstacles as
+# cylinders with their inflated safety ring, the goal, the trail, and each plan's candidate chunks rolled
+# out with Eq. (2) from the pose of its frame — the **selected** one green, the **rejected** ones red —
+# visible from the tick the plan became usable until the next one replaced it. `static_html()` packs the
+# viewer and the animation into one page that needs no server (drag to orbit; *Open Controls → Animations*
+# to pause or scrub).
+
+# %%
+anim_run = deploy.deploy("multi-dynamic", ctrls[main], latency="edge", keep_plans=True, controller_name=main)
 html = scene.build_html(anim_run, deploy.scenario("multi-dynamic"))
 print(f"{main}: {anim_run.outcome} in {anim_run.time_s:.2f} s; page {len(html) / 1e6:.2f} MB, "
       f"{len(anim_run.plan_details)} plans drawn")
-scene.embed(html, height=460)"""),
-("md", r"""
-## 6 · Fault injection
+scene.embed(html, height=460)
 
-`faults="lidar-drop=P,latency-spike=P:MS,noise=SIGMA"` loses LiDAR frames (the tracks coast and no plan
-starts), adds latency spikes, and raises the range noise. Whatever happens, every executed command is
-saturated to the chassis limits, the episode ends with exactly one outcome, and the run records what was
-injected. Below: the main controller on the multi-dynamic case as frames are lost more and more often.
-"""),
-("code", """rows = []
+# %% [markdown]
+# ## 6 · Fault injection
+#
+# `faults="lidar-drop=P,latency-spike=P:MS,noise=SIGMA"` loses LiDAR frames (the tracks coast and no plan
+# starts), adds latency spikes, and raises the range noise. Whatever happens, every executed command is
+# saturated to the chassis limits, the episode ends with exactly one outcome, and the run records what was
+# injected. Below: the main controller on the multi-dynamic case as frames are lost more and more often.
+
+# %%
+rows = []
 for p in book.scale([0.0, 0.2, 0.4, 0.6, 0.8], [0.0, 0.4, 0.8]):
     for name in [n for n in (main, "mpc") if n in ctrls][: book.scale(2, 1)]:
         r = deploy.deploy("multi-dynamic", ctrls[name], latency="edge", faults=f"lidar-drop={p}",
@@ -215,29 +264,30 @@ for p in book.scale([0.0, 0.2, 0.4, 0.6, 0.8], [0.0, 0.4, 0.8]):
         assert np.isfinite(cmds).all() and np.abs(cmds).max() <= 1.0
 vd.plot_faults(rows, title="losing LiDAR frames (multi-dynamic, edge latency)")
 for row in rows:
-    print(row)"""),
-("code", """r = deploy.deploy("multi-dynamic", ctrls[main], latency="edge", controller_name=main, seed=2,
+    print(row)
+
+# %%
+r = deploy.deploy("multi-dynamic", ctrls[main], latency="edge", controller_name=main, seed=2,
                   faults="lidar-drop=0.1,latency-spike=0.2:300,noise=0.05")
 inj = r.faults["injected"]
 print(r.outcome, f"| {len(inj['dropped_frames'])} frames dropped, {len(inj['latency_spikes'])} spikes of 300 ms, "
       f"range noise {inj['noise_sigma_m']} m, centre error mean {r.perception['pos_err_m']['mean']} m")
-vd.plot_timing(r, 0.0, 3.0, title="10 % frames lost, 20 % plans +300 ms, 5 cm range noise");"""),
-("md", r"""
-## Exercises
+vd.plot_timing(r, 0.0, 3.0, title="10 % frames lost, 20 % plans +300 ms, 5 cm range noise");
 
-1. **Phase.** The LiDAR frame arrives 25 ms after a chassis tick (`deploy.PHASE`). Run PIER-Flow with
-   `phase=0.0` and `phase=0.049` under a `deploy.Constant(30)` latency. How many commands per chunk are
-   stale in each case, and why does the phase matter only for latencies below one tick?
-2. **How much latency can PIER-Flow take?** Sweep `deploy.Constant(L)` for L from 5 to 600 ms on the
-   multi-dynamic case and plot the outcome and minimum clearance against L. Where does it break, and how
-   does that compare with the MPC's and DDIM's Table III latencies?
-3. **Latency-aware execution.** When a plan arrives late, the buffer drops its stale head. An alternative
-   is to *re-plan from a predicted state* (roll the previous chunk forward by the expected latency before
-   planning). Implement it as a wrapper controller and test it on the MPC's edge profile.
-4. **Perception.** Set the EMA weight to 0.1 and 0.8
-   (`deploy.deploy(..., tracker=lidar.Tracker(alpha=0.1))`). Measure the velocity error on the single-dynamic case. Which
-   one would you ship, and what does the trade-off look like for a suddenly turning obstacle?
-5. **NMS threshold.** Build a scenario with two obstacles crossing each other. At which surface gap does the
-   0.5 m NMS merge them, and what does the planner do with the merged blob?
-"""),
-])
+# %% [markdown]
+# ## Exercises
+#
+# 1. **Phase.** The LiDAR frame arrives 25 ms after a chassis tick (`deploy.PHASE`). Run PIER-Flow with
+#    `phase=0.0` and `phase=0.049` under a `deploy.Constant(30)` latency. How many commands per chunk are
+#    stale in each case, and why does the phase matter only for latencies below one tick?
+# 2. **How much latency can PIER-Flow take?** Sweep `deploy.Constant(L)` for L from 5 to 600 ms on the
+#    multi-dynamic case and plot the outcome and minimum clearance against L. Where does it break, and how
+#    does that compare with the MPC's and DDIM's Table III latencies?
+# 3. **Latency-aware execution.** When a plan arrives late, the buffer drops its stale head. An alternative
+#    is to *re-plan from a predicted state* (roll the previous chunk forward by the expected latency before
+#    planning). Implement it as a wrapper controller and test it on the MPC's edge profile.
+# 4. **Perception.** Set the EMA weight to 0.1 and 0.8
+#    (`deploy.deploy(..., tracker=lidar.Tracker(alpha=0.1))`). Measure the velocity error on the single-dynamic case. Which
+#    one would you ship, and what does the trade-off look like for a suddenly turning obstacle?
+# 5. **NMS threshold.** Build a scenario with two obstacles crossing each other. At which surface gap does the
+#    0.5 m NMS merge them, and what does the planner do with the merged blob?

@@ -1,0 +1,57 @@
+"""The committed notebooks are what their percent-format sources in notebooks/src/ say.
+
+A chapter is edited as ``notebooks/src/NN_*.py`` and written to ``notebooks/NN_*.ipynb`` by
+``make notebooks``; these tests fail when the two drift apart (run ``make notebooks``), when a
+source has no notebook or a notebook no source, or when a notebook was committed with outputs.
+"""
+import importlib.util
+from pathlib import Path
+
+import nbformat
+import pytest
+
+from pierflow.book import HEADER
+
+NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
+_spec = importlib.util.spec_from_file_location("notebook_build", NOTEBOOKS / "build.py")
+build = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(build)
+
+SOURCES = build.chapters()
+
+
+def _cells(nb):
+    return [(c.cell_type, c.source) for c in nb.cells]
+
+
+def test_every_source_has_a_notebook_and_every_notebook_a_source():
+    sources = {p.stem for p in SOURCES}
+    notebooks = {p.stem for p in NOTEBOOKS.glob("*.ipynb")}
+    assert sources, "no chapter sources found in notebooks/src/"
+    assert not sources - notebooks, f"sources without a notebook (run make notebooks): {sorted(sources - notebooks)}"
+    assert not notebooks - sources, f"notebooks without a source in notebooks/src/: {sorted(notebooks - sources)}"
+
+
+@pytest.mark.parametrize("source", SOURCES, ids=[p.stem for p in SOURCES])
+def test_committed_notebook_matches_its_source(source):
+    path = build.notebook_path(source)
+    if not path.exists():
+        pytest.fail(f"{path.name} is missing: run make notebooks")
+    committed = nbformat.read(str(path), as_version=4)
+    expected = build.read(source)
+    got, want = _cells(committed), _cells(expected)
+    for i, (g, w) in enumerate(zip(got, want)):
+        assert g == w, (f"{path.name} cell {i} differs from {source.name} (run make notebooks):\n"
+                        f"notebook: {g[0]} {g[1][:200]!r}\nsource:   {w[0]} {w[1][:200]!r}")
+    assert len(got) == len(want), (f"{path.name} has {len(got)} cells, {source.name} {len(want)} "
+                                   "(run make notebooks)")
+    assert committed.metadata.get("kernelspec", {}).get("name") == "python3"
+    with_outputs = [i for i, c in enumerate(committed.cells) if c.cell_type == "code" and c.get("outputs")]
+    assert not with_outputs, f"{path.name} was committed with outputs in cells {with_outputs}"
+
+
+@pytest.mark.parametrize("source", SOURCES, ids=[p.stem for p in SOURCES])
+def test_chapter_opens_with_its_title_and_the_shared_header(source):
+    cells = _cells(build.read(source))
+    assert cells[0][0] == "markdown" and cells[0][1].startswith("# "), f"{source.name} must open with its title"
+    assert cells[1] == ("code", HEADER), f"{source.name}: the second cell must be pierflow.book.HEADER"
