@@ -6,7 +6,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv test test-package test-notebooks reproduce reproduce-full lab notebooks clean-notebooks book test-book lint
+.PHONY: venv test test-package test-notebooks reproduce reproduce-demo reproduce-full lab notebooks clean-notebooks book test-book lint
 
 venv: $(STAMP)
 
@@ -27,7 +27,12 @@ test-package: $(STAMP)
 test-notebooks: $(STAMP)
 	PIERFLOW_QUICK=1 MPLBACKEND=Agg $(PY) -m pytest -q --nbmake notebooks --nbmake-timeout=300
 
+# the shipped reference checkpoints, all six controllers, on held-out cases (about 5-10 min on 2 cores)
 reproduce: $(STAMP)
+	$(PY) -m pierflow reproduce --profile reference
+
+# a demonstration of the pipeline on tiny data (collect -> train -> bench): not a result
+reproduce-demo: $(STAMP)
 	$(PY) -m pierflow reproduce --profile quick
 
 reproduce-full: $(STAMP)
@@ -55,9 +60,10 @@ $(WIDGETS_JS):
 	rm -rf $(BOOK)/vendor/npm && mkdir -p $(BOOK)/vendor/npm
 	cd $(BOOK)/vendor/npm && npm pack --silent $(HTML_MANAGER) >/dev/null && tar xzf *.tgz
 	rm -rf $(@D) && mv $(BOOK)/vendor/npm/package/dist $(@D) && rm -rf $(BOOK)/vendor/npm
+	rm -f $(@D)/*.map $(@D)/*embed-amd.js
 
 book: $(STAMP) $(WIDGETS_JS)
-	PIERFLOW_QUICK=1 MPLBACKEND=Agg $(VENV)/bin/sphinx-build -b html -j 2 -q book $(BOOK)/html
+	PIERFLOW_QUICK=1 MPLBACKEND=Agg $(VENV)/bin/sphinx-build -b html -E -j 2 book $(BOOK)/html
 	@echo "book: open $(BOOK)/html/index.html"
 
 # builds the book, then opens every page in headless Chromium (screenshots in book/_build/screenshots/)
@@ -65,4 +71,4 @@ test-book: book
 	PIERFLOW_REQUIRE_BOOK=1 $(PY) -m pytest -q tests/test_book.py
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check pierflow tests notebooks/src notebooks/build.py
+	$(VENV)/bin/ruff check pierflow tests notebooks/src notebooks/build.py book/conf.py

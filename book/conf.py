@@ -32,6 +32,7 @@ exclude_patterns = ["_build", "**/.ipynb_checkpoints", "chapters/src", "chapters
 source_suffix = {".md": "myst-nb", ".ipynb": "myst-nb"}
 myst_enable_extensions = ["dollarmath", "amsmath"]
 myst_heading_anchors = 3
+myst_dmath_double_inline = True              # "$$...$$" inside a paragraph is display math, as in Jupyter
 
 # execution: every chapter, every build; an error in a cell fails the build
 nb_execution_mode = "force"
@@ -39,10 +40,12 @@ nb_execution_timeout = 300                   # seconds per cell
 nb_execution_raise_on_error = True
 nb_execution_show_tb = True
 nb_merge_streams = True
+nb_render_markdown_format = "gfm"            # Markdown outputs (the results tables) keep their tables
 
 html_theme = "sphinx_book_theme"
 html_title = "PIER-Flow, the textbook"
-html_static_path = [str(VENDOR)]
+html_static_path = ["_static", str(VENDOR)]
+html_css_files = ["book.css"]
 html_theme_options = {
     "home_page_in_toc": True,
     "show_toc_level": 2,
@@ -64,7 +67,7 @@ def _stage_mathjax() -> None:
     """Copy MathJax 3 (the es5 components the pages load) into the vendor folder, once."""
     if (MATHJAX_DIR / "tex-chtml.js").exists():
         return
-    import mathjax                                # the django-static-mathjax wheel; only data files
+    import mathjax  # the django-static-mathjax wheel: data files only
     es5 = Path(mathjax.__file__).resolve().parent / "static" / "mathjax" / "es5"
     skip = shutil.ignore_patterns("*-full*.js", "*-svg*.js", "mml-*.js", "node-main.js", "sre", "*.map")
     tmp = MATHJAX_DIR.with_name("mathjax.tmp")

@@ -1,19 +1,39 @@
 """pierflow: PIER-Flow, physics-informed efficient rectified flow for mobile robot navigation.
 
-The package follows the data flow of the book: ``scenarios`` -> ``sim`` -> ``observation`` ->
-a controller (``mpc``, ``cbf``, ``bc``, ``diffusion``, ``policy``) -> chunks executed by the
-simulator; ``collect`` / ``train`` / ``bench`` / ``deploy`` build on these.
+The package's folders are the book's parts, and imports run from later parts to earlier ones:
+
+* ``pierflow.env`` (chapter 01): kinematics (Eq. 2), scenarios and the evaluation protocol,
+  the observation S_t (Eq. 3), the simulator with the one episode runner, the controller
+  interface, the Gymnasium environment;
+* ``pierflow.expert`` (02-03): the MPC expert (Eq. 1), expert collection, the dataset;
+* ``pierflow.policies`` (04-07): networks, the rectified flow (Eq. 4-9), the PIER-Flow
+  controller and its selector (Eq. 10) and backends, the baselines (BC, DDPM/DDIM, CBF), the trainer;
+* ``pierflow.eval`` (08-09): latency, the benchmark (Table II), ablations, calibration, export;
+* ``pierflow.deploy`` (10): the asynchronous loop under latency, LiDAR, the meshcat scene;
+* ``pierflow.viz``: the figures, one module per part.
+
+Top level: ``config``, ``errors``, ``io``, ``progress``, ``registry`` (``load_controller``),
+``reproduce``, ``cli``, ``book``.  ``pierflow.kinematics``, ``pierflow.scenarios`` and
+``pierflow.sim`` stay importable under those names (coursework uses them).
 """
+import sys as _sys
+
 from .config import DT, OBS_DIM, E, H, K, M  # noqa: F401
-from .controller import Controller, Plan, View, load_controller  # noqa: F401
+from .env import kinematics, scenarios, sim  # noqa: F401
+from .env.controller import Controller, Plan, View  # noqa: F401
+from .registry import load_controller  # noqa: F401
+
+# the documented short paths of coursework: the same module objects under their old names
+for _name, _module in (("kinematics", kinematics), ("scenarios", scenarios), ("sim", sim)):
+    _sys.modules[f"{__name__}.{_name}"] = _module
 
 __version__ = "0.1.0"
 
 
 # ---------------------------------------------------------------------------------------------
-# Gymnasium: ``pierflow/Navigation-v0`` (pierflow.gym_env), registered without importing
+# Gymnasium: ``pierflow/Navigation-v0`` (pierflow.env.gym_env), registered without importing
 # gymnasium here (it would add ~0.1 s to every ``import pierflow``): now if gymnasium is already
-# imported, otherwise the moment it is.  The entry-point string keeps pierflow.gym_env unloaded
+# imported, otherwise the moment it is.  The entry-point string keeps pierflow.env.gym_env unloaded
 # until ``gymnasium.make`` builds the environment.
 # ---------------------------------------------------------------------------------------------
 GYM_ENV_ID = "pierflow/Navigation-v0"
@@ -22,7 +42,7 @@ GYM_ENV_ID = "pierflow/Navigation-v0"
 def _register_gym_env() -> None:
     from gymnasium.envs.registration import register, registry
     if GYM_ENV_ID not in registry:
-        register(id=GYM_ENV_ID, entry_point="pierflow.gym_env:NavigationEnv")
+        register(id=GYM_ENV_ID, entry_point="pierflow.env.gym_env:NavigationEnv")
 
 
 class _RegisterWhenGymnasiumLoads:

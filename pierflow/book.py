@@ -5,7 +5,7 @@ import random
 
 import numpy as np
 
-from .config import quick
+from .config import quick, quick_or
 
 HEADER = """# pierflow: the shared header of every chapter
 %matplotlib inline
@@ -34,9 +34,7 @@ def setup(seed: int = 0, verbose: bool = True) -> None:
         print(f"pierflow {__version__} - {mode}")
 
 
-def scale(full, small):
-    """``full`` normally, ``small`` in quick mode (for loop sizes in notebook cells)."""
-    return small if quick() else full
+scale = quick_or      # ``book.scale(full, small)``: ``small`` in quick mode (loop sizes in notebook cells)
 
 
 def environment_report() -> dict:

@@ -13,8 +13,8 @@ import sys
 from .errors import PierflowError
 
 # modules that contribute sub-commands, in the order of the book
-CLI_MODULES = ["scenarios", "calibrate", "collect", "train", "latency", "bench", "ablate", "deploy", "export",
-               "reproduce"]
+CLI_MODULES = ["env.scenarios", "eval.calibrate", "expert.collect", "expert.dataset", "expert.episode_length", "policies.train", "eval.latency",
+               "eval.bench", "eval.ablate", "deploy.command", "eval.export", "reproduce"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -21,6 +21,7 @@ R_ROB = 0.2          # robot disk radius [m]
 D_SAFE = 0.2         # MPC safety margin around each obstacle [m]
 V_MAX = 1.0          # |v_x|, |v_y| chassis limit [m/s]
 W_MAX = 1.0          # |omega| chassis limit [rad/s] (our choice; the expert commands 0)
+CMD_LIMITS = (V_MAX, V_MAX, W_MAX)   # per-axis limits of a body-frame command [v_x, v_y, omega]
 GOAL_TOL = 0.1       # success radius [m]
 TAU_V = 0.1          # first-order velocity time constant of the chassis [s] (our choice)
 MAX_TIME_S = 15.0    # default episode time limit [s]
@@ -39,7 +40,7 @@ E = F_CTRL // F_PLAN # commands executed per chunk before replanning
 M = 2                # parallel latent candidates
 SELECT_MARGIN = D_SAFE  # inflated safety margin used by the feasibility selector [m]
 
-# --- observation dummies (our choice, documented in pierflow.observation) ------------------
+# --- observation dummies (our choice, documented in pierflow.env.observation) ------------------
 DUMMY_DIST = 5.0     # surface distance of a padded (absent) obstacle [m]
 
 # --- seed ranges: scenario families never overlap ------------------------------------------
@@ -51,6 +52,7 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 REPO_DIR = PACKAGE_DIR.parent
 DATA_DIR = REPO_DIR / "data"
 RESULTS_DIR = REPO_DIR / "results"
+CHECKPOINT_DIR = DATA_DIR / "checkpoints"   # the shipped reference checkpoints
 
 
 def quick() -> bool:

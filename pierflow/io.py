@@ -40,3 +40,17 @@ def atomic_write_text(path, text: str) -> Path:
 def atomic_write_json(path, obj, indent: int | None = 1) -> Path:
     """Write a JSON document atomically."""
     return atomic_write_text(path, json.dumps(obj, indent=indent))
+
+
+def read_json(path, what: str, error=None):
+    """Parse the JSON file ``path``; a missing or malformed file raises ``error`` (default
+    ``PierflowError``) with one line naming ``what`` it is and what is wrong."""
+    from .errors import PierflowError
+    error = error or PierflowError
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except OSError as exc:
+        raise error(f"{what} {path}: cannot read ({exc.strerror or exc})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise error(f"{what} {path}: not valid JSON ({exc})") from None

@@ -6,12 +6,12 @@ import pytest
 import torch
 
 import pierflow
-from pierflow import diffusion
-from pierflow.bc import BCController, BCPolicy
 from pierflow.config import CHUNK_DIM, GAMMA_SCALE, V_MAX, W_MAX, H
-from pierflow.controller import View
-from pierflow.diffusion import DiffusionController, DiffusionPolicy
-from pierflow.networks import CheckpointError, load_checkpoint, save_checkpoint
+from pierflow.env.controller import View
+from pierflow.policies import diffusion
+from pierflow.policies.bc import BCController, BCPolicy
+from pierflow.policies.diffusion import DiffusionController, DiffusionPolicy
+from pierflow.policies.networks import CheckpointError, load_checkpoint, save_checkpoint
 
 torch.set_num_threads(1)
 diffusers = pytest.importorskip("diffusers")
@@ -207,7 +207,7 @@ def test_old_checkpoints_without_prediction_type_load_as_epsilon(tmp_path):
 # checkpoints and controllers
 # ----------------------------------------------------------------------------------------
 def _random_views(n=16, seed=0):
-    from pierflow import scenarios
+    from pierflow.env import scenarios
     rng = np.random.default_rng(seed)
     views = []
     for i in range(n):
@@ -249,6 +249,7 @@ def test_checkpoints_round_trip_and_refuse_the_wrong_kind(ckpts):
 def test_controllers_return_finite_in_limit_reproducible_chunks(name, ckpts):
     ck = ckpts / ("bc" if name == "bc" else "ddpm")
     kw = {} if name == "bc" else {"fresh_noise": False}      # the fixed bank: batched == one by one
+    kw["backend"] = "torch"     # int8 quantises each call's inputs by its range: batches differ (test_backends.py)
     ctrl = pierflow.load_controller(name, checkpoint=ck, **kw)
     assert ctrl.name == name and ctrl.learned and ctrl.execute_steps == 2
     views = _random_views(6 if name == "ddpm" else 16)
@@ -297,7 +298,7 @@ def test_the_epsilon_checkpoint_stays_selectable_for_chapter_07():
 
 
 def test_fresh_noise_option_is_seeded_and_differs_from_the_bank(ckpts):
-    from pierflow.diffusion import make_ddim
+    from pierflow.policies.diffusion import make_ddim
     a = make_ddim(checkpoint=ckpts / "ddpm")                # fresh noise is the default
     v = _random_views(1)[0]
     first, second = a.plan(v).chunk, a.plan(v).chunk

@@ -4,11 +4,12 @@ import json
 import numpy as np
 import pytest
 
-from pierflow import bench, cli, controller
+from pierflow import cli, registry
 from pierflow.config import DT, R_ROB, V_MAX, H
-from pierflow.controller import Controller, Plan
-from pierflow.scenarios import Scenario
-from pierflow.sim import OUTCOMES, run_episode
+from pierflow.env.controller import Controller, Plan
+from pierflow.env.scenarios import Scenario
+from pierflow.env.sim import OUTCOMES, run_episode
+from pierflow.eval import bench
 
 
 class Repulsive(Controller):
@@ -64,8 +65,8 @@ class Constant(Controller):
 
 @pytest.fixture
 def registered(monkeypatch):
-    monkeypatch.setitem(controller.REGISTRY, "repulsive", f"{__name__}:Repulsive")
-    monkeypatch.setitem(controller.REGISTRY, "constant", f"{__name__}:Constant")
+    monkeypatch.setitem(registry.REGISTRY, "repulsive", f"{__name__}:Repulsive")
+    monkeypatch.setitem(registry.REGISTRY, "constant", f"{__name__}:Constant")
 
 
 def test_summary_counts_rates_and_intervals():
@@ -168,7 +169,7 @@ def test_bad_scenario_files_are_refused_and_nothing_is_written(tmp_path, capsys)
 
 
 def test_scenario_file_and_merge(tmp_path):
-    from pierflow.scenarios import save, suite
+    from pierflow.env.scenarios import save, suite
     path = save(tmp_path / "cases.json", suite("eval", 5, start=11))
     scen, source = bench.file_suite(path)
     assert source["count"] == 5 and source["digest"] == bench.evaluation_suite(5, 11)[1]["digest"]

@@ -11,8 +11,11 @@ import tempfile
 import numpy as np
 import pytest
 
-from pierflow import deploy, scene
-from pierflow.controller import GoToGoal, Plan
+from pierflow.deploy import scene
+from pierflow.deploy.latency_models import Constant
+from pierflow.deploy.loop import deploy
+from pierflow.deploy.scenarios import scenario
+from pierflow.env.controller import GoToGoal, Plan
 
 pytestmark = pytest.mark.browser
 
@@ -50,8 +53,8 @@ def _screenshot(browser, url, png):
 
 def test_exported_scene_renders_in_headless_chromium(tmp_path):
     browser = _chromium()
-    sc = deploy.scenario("multi-dynamic")
-    r = deploy.deploy(sc, TwoCandidates(), latency=deploy.Constant(5.0), keep_plans=True)
+    sc = scenario("multi-dynamic")
+    r = deploy(sc, TwoCandidates(), latency=Constant(5.0), keep_plans=True)
     page = scene.write_html(r, sc, tmp_path / "scene.html")
     html = page.read_text()
     assert page.stat().st_size < 2_000_000

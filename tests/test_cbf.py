@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 
 import pierflow
-from pierflow import sim
-from pierflow.cbf import CBFController, barrier_rows, nominal_command
 from pierflow.config import R_ROB, V_MAX, H
-from pierflow.controller import View
-from pierflow.scenarios import Scenario
+from pierflow.env import sim
+from pierflow.env.controller import View
+from pierflow.env.scenarios import Scenario
+from pierflow.policies.cbf import CBFController, barrier_rows, nominal_command
 
 
 @pytest.fixture(scope="module")
@@ -111,14 +111,14 @@ def test_blocked_corridor_freezes_and_an_offset_one_does_not():
 
 
 def test_cbf_never_collides_on_a_few_eval_cases():
-    from pierflow import scenarios
+    from pierflow.env import scenarios
     res = sim.run_batch(scenarios.suite("eval", 6), pierflow.load_controller("cbf"))
     assert all(r.outcome != "collision" for r in res)
 
 
 def test_exact_2d_active_set_equals_osqp_and_fresh_qpoases():
     """The enumeration shortcut gives the solvers' answer (and their feasibility verdict)."""
-    from pierflow.cbf import qp_2d_exact
+    from pierflow.policies.cbf import qp_2d_exact
     rng = np.random.default_rng(5)
     osqp = CBFController(solver="osqp", exact2d=False)
     agree = infeasible = 0

@@ -5,9 +5,10 @@ import zipfile
 import numpy as np
 import pytest
 
-from pierflow import collect, dataset, scenarios
 from pierflow.cli import main as cli_main
 from pierflow.config import D_SAFE, R_ROB, H
+from pierflow.env import scenarios
+from pierflow.expert import collect, dataset
 
 N_ROLL = 2
 KW = dict(chunk=1, progress=False, perturb_prob=0.05)

@@ -5,15 +5,18 @@ import math
 import numpy as np
 import pytest
 
-from pierflow import deploy, sim
 from pierflow.cli import main
 from pierflow.config import DT, V_MAX, W_MAX, H
-from pierflow.controller import Controller, GoToGoal, Plan
+from pierflow.deploy import buffer, faults, latency_models, loop, scenarios, table
+from pierflow.deploy.errors import DeployError
+from pierflow.deploy.latency_models import Constant
+from pierflow.env import sim
+from pierflow.env.controller import Controller, GoToGoal, Plan
 
 
 # ---------------------------------------------------------------------------- buffer
 def test_buffer_drops_stale_and_brakes_when_empty():
-    buf = deploy.CommandBuffer()
+    buf = buffer.CommandBuffer()
     assert buf.pop(0.0) == (None, None, None)                 # nothing yet: brake
     chunk = np.arange(5 * 3, dtype=float).reshape(5, 3)
     buf.replace(0.10, chunk, plan_id=7, t_frame=0.075)
@@ -34,18 +37,24 @@ def test_buffer_drops_stale_and_brakes_when_empty():
 
 def test_zero_latency_truth_perception_matches_the_simulator():
     """phase 0, no latency, true obstacles: exactly sim.run_episode with E = 2."""
-    sc = deploy.scenario("multi-dynamic")
-    r = deploy.deploy(sc, GoToGoal(execute_steps=2), latency=deploy.Constant(0.0), phase=0.0, perceive="truth")
+    sc = scenarios.scenario("multi-dynamic")
+    r = loop.deploy(sc, GoToGoal(execute_steps=2), latency=Constant(0.0), phase=0.0, perceive="truth")
     e = sim.run_episode(sc, GoToGoal(execute_steps=2))
     assert r.outcome == e.outcome and r.time_s == pytest.approx(e.time_s)
     assert np.abs(r.trajectory - e.trajectory).max() < 1e-12
+    assert np.abs(r.commands - e.commands).max() < 1e-12
     assert r.counts["brake_ticks"] == 0 and r.counts["stale_dropped"] == 0
+    # the run is the simulator's episode record, extended: same outcome strings, same row
+    assert isinstance(r, sim.EpisodeResult) and r.outcome in sim.OUTCOMES
+    assert r.row() == e.row(r.controller)
+    assert np.abs(r.commands - np.array([tr["command"] for tr in r.trace])).max() <= 5e-6   # trace: 5 decimals
+    assert r.to_json()["timing"]["frame_phase_s"] == 0.0
 
 
 def test_latency_becomes_dead_time():
-    sc = deploy.scenario("single-static")
-    fast = deploy.deploy(sc, GoToGoal(), latency=deploy.Constant(5.0))
-    slow = deploy.deploy(sc, GoToGoal(), latency=deploy.Constant(70.0))
+    sc = scenarios.scenario("single-static")
+    fast = loop.deploy(sc, GoToGoal(), latency=Constant(5.0))
+    slow = loop.deploy(sc, GoToGoal(), latency=Constant(70.0))
     # 5 ms < the 25 ms frame phase: every plan starts at h = 0; 70 ms: h = 0 is stale on arrival
     first = lambda r: {tr["plan"]: tr["h"] for tr in reversed(r.trace) if tr["plan"] is not None}  # noqa: E731
     assert set(first(fast).values()) == {0}
@@ -56,18 +65,18 @@ def test_latency_becomes_dead_time():
 
 
 def test_busy_planner_waits_for_the_next_frame():
-    r = deploy.deploy("single-dynamic", GoToGoal(), latency=deploy.Constant(250.0))
+    r = loop.deploy("single-dynamic", GoToGoal(), latency=Constant(250.0))
     p = r.plans
     assert len(p) > 3
     for a, b in zip(p, p[1:]):
         assert b["t_frame"] >= a["t_ready"] - 1e-9           # never two plans in flight
-        assert b["t_frame"] - a["t_ready"] < deploy.FRAME_PERIOD + 1e-9   # the first frame after it
+        assert b["t_frame"] - a["t_ready"] < loop.FRAME_PERIOD + 1e-9   # the first frame after it
     assert r.counts["busy_frames"] >= 2 * (len(p) - 1)
 
 
 def test_latency_beyond_the_horizon_brakes_the_robot():
     """A plan older than its 1 s chunk when it arrives carries no usable command: brake."""
-    r = deploy.deploy("single-static", GoToGoal(), latency=deploy.Constant(1000 * H * DT + 60))
+    r = loop.deploy("single-static", GoToGoal(), latency=Constant(1000 * H * DT + 60))
     cmds = np.array([tr["command"] for tr in r.trace])
     assert np.all(cmds == 0.0)
     assert r.counts["brake_ticks"] == len(r.trace)
@@ -97,7 +106,7 @@ class Erratic(Controller):
 @pytest.mark.parametrize("spec", ["lidar-drop=0.3,latency-spike=0.2:400,noise=0.05",
                                   "lidar-drop=1.0", "latency-spike=1:90", "noise=0.3"])
 def test_faults_keep_every_command_finite_and_in_limits(spec):
-    r = deploy.deploy("multi-dynamic", Erratic(), latency=deploy.Constant(20.0), faults=spec, seed=3)
+    r = loop.deploy("multi-dynamic", Erratic(), latency=Constant(20.0), faults=spec, seed=3)
     cmds = np.array([tr["command"] for tr in r.trace])
     assert np.isfinite(cmds).all()
     assert (np.abs(cmds[:, :2]) <= V_MAX + 1e-12).all() and (np.abs(cmds[:, 2]) <= W_MAX + 1e-12).all()
@@ -119,53 +128,62 @@ def test_faults_keep_every_command_finite_and_in_limits(spec):
 
 
 def test_fault_spec_parsing():
-    f = deploy.parse_faults("lidar-drop=0.2, latency-spike=0.1:300 ,noise=0.05")
+    f = faults.parse_faults("lidar-drop=0.2, latency-spike=0.1:300 ,noise=0.05")
     assert (f.lidar_drop, f.spike_p, f.spike_ms, f.noise) == (0.2, 0.1, 300.0, 0.05)
-    assert deploy.parse_faults("").describe()["lidar_drop"] == 0.0
+    assert faults.parse_faults("").describe()["lidar_drop"] == 0.0
     for bad, words in [("lidar-drop=1.5", "[0, 1]"), ("lidar-drop=x", "number"), ("latency-spike=0.1", "P:MS"),
                        ("latency-spike=0.1:-5", ">= 0"), ("noise=nan", "finite"), ("wind=3", "unknown fault"),
                        ("noise", "KEY=VALUE"), ("noise=0.1,noise=0.2", "twice")]:
-        with pytest.raises(deploy.DeployError, match=None) as exc:
-            deploy.parse_faults(bad)
+        with pytest.raises(DeployError, match=None) as exc:
+            faults.parse_faults(bad)
         assert words in str(exc.value), (bad, str(exc.value))
 
 
 # ---------------------------------------------------------------------------- latency models
 def test_edge_models_match_table_iii():
-    for name, rows in deploy.EDGE_TABLE.items():
+    for name, rows in latency_models.EDGE_TABLE.items():
         for sname, (mean, mx) in rows.items():
-            m = deploy.edge_model(name, sname)
+            m = latency_models.edge_model(name, sname)
             assert m.mean() == pytest.approx(mean, rel=1e-9)
             assert m.quantile(0.99) == pytest.approx(mx, rel=1e-6)
             assert m.shift < mean
     rng = np.random.default_rng(0)
-    ddim = deploy.edge_model("ddim", "multi-dynamic")
+    ddim = latency_models.edge_model("ddim", "multi-dynamic")
     x = np.array([ddim.sample(rng, 0.0) for _ in range(20000)])
     assert x.mean() == pytest.approx(694.94, rel=0.02) and x.min() > 600
-    mpc = deploy.edge_model("mpc", "multi-dynamic")
+    mpc = latency_models.edge_model("mpc", "multi-dynamic")
     y = np.array([mpc.sample(rng, 0.0) for _ in range(20000)])
     assert np.percentile(y, 99.9) > 2 * np.percentile(y, 50)       # MPC's long tail
-    assert deploy.edge_model("bc").describe()["source"].startswith("extrapolated")
-    with pytest.raises(deploy.DeployError, match="--latency live"):
-        deploy.edge_model("goal")
+    assert latency_models.edge_model("bc").describe()["source"].startswith("extrapolated")
+    with pytest.raises(DeployError, match="--latency live"):
+        latency_models.edge_model("goal")
 
 
 def test_same_seed_same_run_and_scenarios_are_deterministic():
-    a = deploy.deploy("multi-dynamic", GoToGoal(), latency="edge", controller_name="pierflow", seed=5,
+    a = loop.deploy("multi-dynamic", GoToGoal(), latency="edge", controller_name="pierflow", seed=5,
                       faults="lidar-drop=0.2")
-    b = deploy.deploy("multi-dynamic", GoToGoal(), latency="edge", controller_name="pierflow", seed=5,
+    b = loop.deploy("multi-dynamic", GoToGoal(), latency="edge", controller_name="pierflow", seed=5,
                       faults="lidar-drop=0.2")
     assert a.trace == b.trace and a.latency_ms == b.latency_ms
-    for name in deploy.SCENARIOS:
-        sc = deploy.scenario(name)
+    for name in scenarios.SCENARIOS:
+        sc = scenarios.scenario(name)
         d = np.linalg.norm(sc.goal[:2] - sc.start[:2])
         assert 4.0 < d < 5.0 and len(sc.obstacles) >= 1
         dyn = np.abs(sc.obstacles[:, 2:4]).max() > 0
         assert dyn == ("dynamic" in name)
         # every scenario blocks the straight line: going straight at the goal collides
         assert sim.run_episode(sc, GoToGoal()).outcome == "collision"
-    with pytest.raises(deploy.DeployError, match="single-static"):
-        deploy.scenario("double-dynamic")
+    with pytest.raises(DeployError, match="single-static"):
+        scenarios.scenario("double-dynamic")
+
+
+def test_the_package_exposes_the_chapter_api():
+    """``from pierflow import deploy`` (chapter 10) reaches the same objects as the modules."""
+    import pierflow.deploy as chapter
+    assert chapter.deploy is loop.deploy and chapter.Constant is Constant and chapter.DeployError is DeployError
+    assert chapter.run_table is table.run_table and chapter.SCENARIOS is scenarios.SCENARIOS
+    assert chapter.EDGE_TABLE is latency_models.EDGE_TABLE and chapter.CommandBuffer is buffer.CommandBuffer
+    assert set(chapter.__all__) <= set(dir(chapter))
 
 
 # ---------------------------------------------------------------------------- CLI
@@ -201,13 +219,13 @@ def test_cli_refuses_bad_input_without_traceback(tmp_path, capsys):
 
 
 def test_table_markdown_and_unavailable_controllers(tmp_path):
-    res = deploy.run_table(["goal", "no-such-controller"], scenarios=["single-static"], latency="live",
+    res = table.run_table(["goal", "no-such-controller"], scenarios=["single-static"], latency="live",
                            log=lambda *_: None)
     assert [r["controller"] for r in res["rows"]] == ["goal"]
     assert "no-such-controller" in res["unavailable"]
-    md = deploy.table_markdown(res["rows"], res["unavailable"])
+    md = table.table_markdown(res["rows"], res["unavailable"])
     assert md.count("\n") == 4 and "| single-static | goal | collision |" in md
-    written = deploy.write_table(res, tmp_path / "t.json", "live", 0, log=lambda *_: None)
+    written = table.write_table(res, tmp_path / "t.json", "live", 0, log=lambda *_: None)
     assert {p.name for p in written} == {"t.json", "t.md", "latency_cdf.png", "trajectories.png"}
     assert json.loads((tmp_path / "t.json").read_text())["runs"][0]["controller"] == "goal"
     assert math.isfinite(res["runs"][("single-static", "goal")].time_s)

@@ -10,11 +10,12 @@ import pytest
 ort = pytest.importorskip("onnxruntime")
 pytest.importorskip("onnx")
 
-from pierflow import load_controller, scenarios  # noqa: E402
+from pierflow import load_controller  # noqa: E402
 from pierflow.cli import main  # noqa: E402
 from pierflow.config import DATA_DIR, OBS_DIM, H  # noqa: E402
-from pierflow.flow import latent_bank  # noqa: E402
-from pierflow.sim import BatchSim  # noqa: E402
+from pierflow.env import scenarios  # noqa: E402
+from pierflow.env.sim import BatchSim  # noqa: E402
+from pierflow.policies.flow import latent_bank  # noqa: E402
 
 # int8 against float32 torch, max |difference| of any command of any candidate (m/s or rad/s).
 # Measured: 0.0956 on the 256 observations of the export's own check, 0.0914 on the 400 below,

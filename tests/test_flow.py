@@ -5,15 +5,16 @@ import numpy as np
 import pytest
 import torch
 
-from pierflow import load_controller, ort_backend
+from pierflow import load_controller
 from pierflow.config import DT, GAMMA_SCALE, LAMBDA_PHYS, H
-from pierflow.controller import View
-from pierflow.flow import FlowPolicy, flow_losses, latent_bank
-from pierflow.networks import CheckpointError, count_parameters, load_checkpoint, save_checkpoint
-from pierflow.policy import DEFAULT_BACKEND, PierFlowController, make_controller
-from pierflow.scenarios import sample
-from pierflow.selector import W_LIMIT, W_OBS, feasibility_cost, feasibility_cost_single, select
-from pierflow.sim import BatchSim, run_batch, run_episode
+from pierflow.env.controller import View
+from pierflow.env.scenarios import sample
+from pierflow.env.sim import BatchSim, run_batch, run_episode
+from pierflow.policies import ort_backend
+from pierflow.policies.flow import FlowPolicy, flow_losses, latent_bank
+from pierflow.policies.networks import CheckpointError, count_parameters, load_checkpoint, save_checkpoint
+from pierflow.policies.pierflow_controller import DEFAULT_BACKEND, PierFlowController, make_controller
+from pierflow.policies.selector import W_LIMIT, W_OBS, feasibility_cost, feasibility_cost_single, select
 
 
 def _model(kind="pierflow", seed=0):
@@ -283,7 +284,7 @@ def test_checkpoint_round_trip_and_refusals(tmp_path):
 
 
 def test_reference_policy_loads_in_one_call():
-    from pierflow.policy import CHECKPOINTS
+    from pierflow.policies.pierflow_controller import CHECKPOINTS
     ref = CHECKPOINTS["pierflow"].with_suffix(".json")
     if not ref.exists():
         with pytest.raises(CheckpointError, match="python -m pierflow train"):

@@ -1,4 +1,4 @@
-"""The Gymnasium environment ``pierflow/Navigation-v0`` (pierflow.gym_env): API, spaces, and the
+"""The Gymnasium environment ``pierflow/Navigation-v0`` (pierflow.env.gym_env): API, spaces, and the
 same outcome as the benchmark's episode runner for the same controller and case."""
 import json
 import subprocess
@@ -11,12 +11,12 @@ import pytest
 gym = pytest.importorskip("gymnasium")
 
 import pierflow  # noqa: E402
-from pierflow import protocol as protocols  # noqa: E402
-from pierflow import scenarios  # noqa: E402
 from pierflow.config import DT, OBS_DIM, V_MAX, W_MAX, H  # noqa: E402
+from pierflow.env import protocol as protocols  # noqa: E402
+from pierflow.env import scenarios  # noqa: E402
+from pierflow.env.gym_env import OBS_HIGH, OBS_LOW, EnvError, NavigationEnv  # noqa: E402
+from pierflow.env.sim import run_episode  # noqa: E402
 from pierflow.errors import PierflowError  # noqa: E402
-from pierflow.gym_env import OBS_HIGH, OBS_LOW, EnvError, NavigationEnv  # noqa: E402
-from pierflow.sim import run_episode  # noqa: E402
 
 
 def _check(env):
@@ -46,7 +46,7 @@ def test_check_env_chunks():
 def test_make_after_import_pierflow():
     """Registered by ``import pierflow`` whichever of the two is imported first, and lazily."""
     code = ("import sys, pierflow; assert 'gymnasium' not in sys.modules and 'torch' not in sys.modules; "
-            "import gymnasium; assert 'pierflow.gym_env' not in sys.modules; "
+            "import gymnasium; assert 'pierflow.env.gym_env' not in sys.modules; "
             "env = gymnasium.make('pierflow/Navigation-v0', family='val', chunk=True); "
             "obs, info = env.reset(seed=4); assert obs.shape == (24,) and info['scenario'] == 'val-0000004'; "
             "print('ok')")

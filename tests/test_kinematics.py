@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from pierflow.kinematics import f_kin, rollout
+from pierflow.env.kinematics import f_kin, rollout
 
 
 def test_straight_line_forward():

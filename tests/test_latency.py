@@ -4,10 +4,11 @@ import json
 import numpy as np
 import pytest
 
-from pierflow import cli, controller, latency
+from pierflow import cli, registry
 from pierflow.config import H
-from pierflow.controller import GoToGoal, Plan
+from pierflow.env.controller import GoToGoal, Plan, View
 from pierflow.errors import PierflowError
+from pierflow.eval import latency
 
 
 class CountingGoal(GoToGoal):
@@ -48,7 +49,7 @@ def test_learned_controllers_time_the_network_on_the_same_views():
 
 
 def test_cli_writes_the_latency_document(monkeypatch, tmp_path):
-    monkeypatch.setitem(controller.REGISTRY, "counting", f"{__name__}:CountingGoal")
+    monkeypatch.setitem(registry.REGISTRY, "counting", f"{__name__}:CountingGoal")
     out = tmp_path / "lat.json"
     assert cli.main(["latency", "--controllers", "goal,counting", "--queries", "25", "--out", str(out)]) == 0
     doc = json.loads(out.read_text())
@@ -72,5 +73,5 @@ def test_checkpoint_arguments():
 
 
 def test_plan_chunk_shape_is_what_the_protocol_executes():
-    p = GoToGoal().plan(controller.View.from_world(0.0, np.zeros(6), np.array([3.0, 3.0, 0.0]), np.zeros((0, 5))))
+    p = GoToGoal().plan(View.from_world(0.0, np.zeros(6), np.array([3.0, 3.0, 0.0]), np.zeros((0, 5))))
     assert isinstance(p, Plan) and p.chunk.shape == (H, 3)

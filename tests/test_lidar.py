@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from pierflow import lidar
+from pierflow.deploy import lidar
 
 
 def _beam_towards(pose, point, n_beams=lidar.N_BEAMS):

@@ -2,12 +2,13 @@
 import numpy as np
 import pytest
 
-from pierflow import scenarios
 from pierflow.config import D_SAFE, DT, R_ROB, V_MAX, H
-from pierflow.controller import View, load_controller
-from pierflow.kinematics import rollout
-from pierflow.mpc import MPCController, make_controller
-from pierflow.sim import BatchSim
+from pierflow.env import scenarios
+from pierflow.env.controller import View
+from pierflow.env.kinematics import rollout
+from pierflow.env.sim import BatchSim
+from pierflow.expert.mpc import MPCController, make_controller
+from pierflow.registry import load_controller
 
 
 @pytest.fixture(scope="module")
@@ -150,7 +151,7 @@ def test_fatrop_matches_ipopt_first_command():
 
 def test_plan_batch_keeps_one_warm_start_per_episode():
     """run_batch (lockstep) gives the same outcomes as one-by-one episodes."""
-    from pierflow.sim import run_batch, run_episode
+    from pierflow.env.sim import run_batch, run_episode
     cases = scenarios.suite("eval", 2, start=7)
     one = [run_episode(c, make_controller()) for c in cases]
     ctl = make_controller()

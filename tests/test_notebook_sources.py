@@ -10,8 +10,6 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from pierflow.book import HEADER
-
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 _spec = importlib.util.spec_from_file_location("notebook_build", NOTEBOOKS / "build.py")
 build = importlib.util.module_from_spec(_spec)
@@ -53,5 +51,7 @@ def test_committed_notebook_matches_its_source(source):
 @pytest.mark.parametrize("source", SOURCES, ids=[p.stem for p in SOURCES])
 def test_chapter_opens_with_its_title_and_the_shared_header(source):
     cells = _cells(build.read(source))
+    header = _cells(build.read(SOURCES[0]))[1]
     assert cells[0][0] == "markdown" and cells[0][1].startswith("# "), f"{source.name} must open with its title"
-    assert cells[1] == ("code", HEADER), f"{source.name}: the second cell must be pierflow.book.HEADER"
+    assert header[0] == "code" and "book.setup()" in header[1], f"{SOURCES[0].name}: no shared header cell"
+    assert cells[1] == header, f"{source.name}: the second cell must be the shared header cell of {SOURCES[0].name}"

@@ -4,7 +4,7 @@ import numpy as np
 import torch
 
 from pierflow.config import DUMMY_DIST, OBS_DIM, R_ROB, K
-from pierflow.observation import observe, observe_torch
+from pierflow.env.observation import observe, observe_torch
 
 
 def _world(rng, n=4):

@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from pierflow import scenarios as sc
 from pierflow.config import SEED_BASE, SEED_SPAN
+from pierflow.env import scenarios as sc
 
 
 def test_family_matches_the_paper():

@@ -1,9 +1,9 @@
 import numpy as np
 
 from pierflow.config import DT, R_ROB
-from pierflow.controller import Controller, GoToGoal, Plan
-from pierflow.scenarios import Scenario, suite
-from pierflow.sim import LAG, BatchSim, chassis_step, run_batch, run_episode, saturate, swept_min_distance
+from pierflow.env.controller import Controller, GoToGoal, Plan
+from pierflow.env.scenarios import Scenario, suite
+from pierflow.env.sim import LAG, BatchSim, chassis_step, run_batch, run_episode, saturate, swept_min_distance
 
 
 def _scenario(obstacles=(), start=(0, 0, 0, 0, 0, 0), goal=(3, 0, 0), max_time=5.0, sid="t"):
@@ -88,3 +88,23 @@ def test_latency_and_trajectory_recorded():
     assert len(r.latency_ms) == len(r.commands) and all(x >= 0 for x in r.latency_ms)
     assert r.trajectory.shape[1] == 7 and abs(r.trajectory[-1, 0] - r.time_s) < 1e-9
     assert np.allclose(np.diff(r.trajectory[:, 0]), DT)
+
+
+def test_the_one_episode_runner_calls_its_hooks_in_order():
+    from pierflow.env.sim import EpisodeHooks
+    calls = []
+    hooks = EpisodeHooks(before_plan=lambda sim: calls.append(("before", int(sim.steps[0]))),
+                         after_plan=lambda sim, view, plan, ms: calls.append(("after", int(sim.steps[0]))),
+                         stop=lambda: sum(c[0] == "after" for c in calls) >= 3)
+    res = run_episode(_scenario(), GoToGoal(execute_steps=2), hooks=hooks)
+    # no perturbation hook before the first plan; each plan is followed by E = 2 steps
+    assert calls == [("after", 0), ("before", 2), ("after", 2), ("before", 4), ("after", 4)]
+    assert res.outcome == "" and len(res.latency_ms) == 3          # stopped early: no outcome
+    seen = []
+
+    def decide(view):
+        seen.append(float(view.t))
+        return GoToGoal().plan(view)
+
+    full = run_episode(_scenario(), GoToGoal(), hooks=EpisodeHooks(decide=decide))
+    assert full.outcome == "success" and len(seen) == len(full.latency_ms)

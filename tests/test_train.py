@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 import torch
 
-from pierflow import dataset
 from pierflow.cli import main
 from pierflow.config import H
-from pierflow.networks import load_checkpoint
-from pierflow.train import TrainError, chained_history, resolve_device, resume_paths, train
+from pierflow.expert import dataset
+from pierflow.policies.networks import load_checkpoint
+from pierflow.policies.train import TrainError, chained_history, resolve_device, resume_paths, train
 
 
 def _toy(path, episodes=12, length=40, seed=0):
@@ -114,8 +114,8 @@ def test_cli_and_bad_input(toy, tmp_path, capsys):
 
 
 def test_constant_features_keep_unit_scale():
-    from pierflow.networks import Normalizer
-    from pierflow.train import fit_normalizer
+    from pierflow.policies.networks import Normalizer
+    from pierflow.policies.train import fit_normalizer
     obs = np.random.default_rng(0).normal(0, 2, (500, 24)).astype(np.float32)
     obs[:, 5] = 0.0                                            # the expert never turns
     n = Normalizer()

@@ -78,8 +78,10 @@ book.environment_report()
 # goal and ignores the obstacles.
 
 # %%
-from pierflow import scenarios, sim, viz
-from pierflow.controller import GoToGoal
+from pierflow.env import scenarios
+from pierflow.env import sim
+from pierflow.viz import env as viz
+from pierflow.env.controller import GoToGoal
 
 case = scenarios.sample(3, "eval")
 result = sim.run_episode(case, GoToGoal())

@@ -37,12 +37,13 @@ book.setup()
 #   y_{h+1} = y_h + (v_{x,h}\sin\theta_h + v_{y,h}\cos\theta_h)\,\Delta t,\quad
 #   \theta_{h+1} = \theta_h + \omega_h\Delta t$$
 #
-# `pierflow.kinematics.rollout(actions, dt=0.05, pose0=None)` applies this to a whole chunk
+# `pierflow.env.kinematics.rollout(actions, dt=0.05, pose0=None)` applies this to a whole chunk
 # `(..., H, 3)` at once, with cumulative sums instead of a Python loop, for numpy arrays and torch
 # tensors alike, and differentiably (chapter 05 back-propagates through it).
 
 # %%
-from pierflow import kinematics, viz
+from pierflow.env import kinematics
+from pierflow.viz import env as viz
 from pierflow.config import H, DT
 t = np.arange(H) * DT
 chunks = {
@@ -87,7 +88,7 @@ viz.plot_step_response();
 # ranges.  Dashed circles are the MPC's inflated safety discs ($R_{rob} + R_{obs} + 0.2$ m).
 
 # %%
-from pierflow import scenarios
+from pierflow.env import scenarios
 viz.draw_scenario_grid(scenarios.suite("eval", 6));
 
 # %%
@@ -116,7 +117,7 @@ except scenarios.ScenarioError as err:
 # the whole world changes nothing in $\mathbf S_t$.
 
 # %%
-from pierflow.controller import View
+from pierflow.env.controller import View
 view = View.from_world(0.0, case.start, case.goal, case.obstacles, u_prev=[0.3, 0.1, 0.0])
 fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.5))
 viz.draw_scenario(case, a1, title="world frame")
@@ -128,23 +129,81 @@ viz.show_observation_vector(view.obs);
 # %% [markdown]
 # ## The simulator and its outcomes
 #
-# `pierflow.sim` steps many episodes in lockstep.  Each episode ends with exactly one outcome:
+# `pierflow.env.sim` steps many episodes in lockstep.  Each episode ends with exactly one outcome:
 # **collision** (the robot disk touches an obstacle disk at any time *during* a step — both move linearly
 # over the step, and the closest approach is computed in closed form), **success** (within 0.1 m of the
 # goal), or **timeout**.  The swept check matters: a fast obstacle can pass through the robot between
 # two sampled instants.
 
 # %%
-from pierflow import sim
+from pierflow.env import sim
 p0, p1, q0, q1 = np.array([0.0, 0.0]), np.array([0.0, 0.05]), np.array([-0.6, 0.0]), np.array([0.6, 0.0])
 print("centre distance at the end of the step:", np.linalg.norm(p1 - q1).round(3),
       "  closest during the step:", sim.swept_min_distance(p0, p1, q0, q1).round(3))
 
 # %%
-from pierflow.controller import GoToGoal
+from pierflow.env.controller import GoToGoal
 result = sim.run_episode(case, GoToGoal())
 viz.draw_episode(case, result);
 print(result.row("goal"))
+
+# %% [markdown]
+# ## The evaluation protocol
+#
+# Every rule an outcome depends on lives in one named, versioned object: the time limit, the goal
+# tolerance, the robot radius, the collision rule, the CBF baseline's margin and the version of the
+# scenario family.  The default, `paper`, uses a time limit the paper does not state; chapter 08 shows
+# how it was recovered from the expert's and the CBF's rows alone.  The first reproduction's rules are
+# kept as `lenient-15s`.  Family members carry their protocol's limit, and a case the protocol cannot
+# score (a robot that starts inside an obstacle, a goal inside a static one) is refused by name.
+
+# %%
+from pierflow.env import protocol as protocols
+print(protocols.PAPER)
+print("a family member's limit:", scenarios.sample(0, "eval").max_time_s, "s;",
+      "under lenient-15s:", scenarios.sample(0, "eval", protocol="lenient-15s").max_time_s, "s")
+bad = scenarios.Scenario("starts-inside", np.zeros(6), np.array([3.0, 0.0, 0.0]), np.array([[0.2, 0.0, 0.0, 0.0, 0.3]]))
+try:
+    sim.BatchSim([bad])
+except protocols.ProtocolError as err:
+    print("refused:", err)
+
+# %% [markdown]
+# ## The simulator as a Gymnasium environment
+#
+# Coursework on navigation and reinforcement learning expects the Gymnasium interface.  Importing
+# `pierflow` registers `pierflow/Navigation-v0`: the observation is the 24-d $\mathbf S_t$, the action
+# the body-frame command $[v_x, v_y, \omega]$, and the episode ends exactly as in the benchmark (same
+# simulator, same protocol).  The reward is documented in `pierflow.env.gym_env`.
+
+# %%
+import gymnasium as gym
+from pierflow.env.observation import GOAL, OBSTACLES
+
+env = gym.make("pierflow/Navigation-v0", family="val")    # tune on val, never on eval
+
+
+def policy(obs, gain=1.5, reach=0.5, push=0.8):
+    """Head for the goal; push away from every obstacle closer than `reach` (S_t only)."""
+    d_g, cos_g, sin_g = obs[GOAL]
+    u = min(1.0, gain * d_g) * np.array([cos_g, sin_g])
+    for d_s, cos_o, sin_o, _, _ in obs[OBSTACLES].reshape(-1, 5):
+        if d_s < reach:
+            u -= push * (reach - d_s) / reach * np.array([cos_o, sin_o])
+    return np.r_[np.clip(u, -1.0, 1.0), 0.0]                   # [v_x, v_y, omega]
+
+
+outcomes, returns = [], []
+for i in range(book.scale(20, 5)):
+    obs, info = env.reset(seed=i)
+    total, done = 0.0, False
+    while not done:
+        obs, reward, terminated, truncated, info = env.step(policy(obs))
+        total += reward
+        done = terminated or truncated
+    outcomes.append(info["outcome"])
+    returns.append(total)
+print({o: outcomes.count(o) for o in ("success", "collision", "timeout")}, f"mean return {np.mean(returns):.2f}")
 
 # %% [markdown]
 # ## Exercises
@@ -156,3 +215,8 @@ print(result.row("goal"))
 # 3. Build a world with five obstacles and check which three `observe` keeps.  Construct a case where the
 #    nearest obstacle is *not* the most threatening.
 # 4. Write a scenario file by hand with one static obstacle on the straight line and run `GoToGoal` on it.
+# 5. **The Gymnasium environment.** Improve `policy` above, which sees only $\mathbf S_t$: push sideways
+#    instead of straight back, use the obstacles' relative velocity, or slow down near them.  Count the
+#    outcomes on 20 *validation* cases (`family="val"`) and never tune on `eval`.  Any pierflow controller
+#    can drive the env too: `ctrl.reset(env.unwrapped.scenario)`, then
+#    `env.step(ctrl.plan(env.unwrapped.view()).chunk[0])` gives what `sim.run_episode` gives.

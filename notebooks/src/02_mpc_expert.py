@@ -59,7 +59,10 @@ book.setup()
 # $\epsilon = 0$.  The paper gives no weights; ours:
 
 # %%
-from pierflow import mpc, scenarios, viz, viz_expert
+from pierflow.expert import mpc
+from pierflow.env import scenarios
+from pierflow.viz import env as viz
+from pierflow.viz import expert as viz_expert
 print(mpc.WEIGHTS)
 ctl = mpc.make_controller()          # fatrop, warm-started, IPOPT as the rescue solver
 print(ctl, "-", ctl.nlp.nx, "decision variables,", ctl.nlp.ng, "constraints")
@@ -162,7 +165,7 @@ print(f"|u0(fatrop) - u0(IPOPT)|:  median {np.median(d):.1e}, 95th percentile {n
 # (right).  An unbreakable tie is the extreme case of the non-convexity.
 
 # %%
-from pierflow.controller import View
+from pierflow.env.controller import View
 fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
 for ax, y_obs in zip(axes, (0.05, 0.0)):
     inside = View.from_world(0.0, [0, 0, 0, 0, 0, 0], [3, 0, 0], [[0.3, y_obs, 0.0, 0.0, 0.25]])
@@ -183,7 +186,7 @@ fig.tight_layout()
 
 # %%
 from collections import Counter
-from pierflow.sim import run_episode
+from pierflow.env.sim import run_episode
 n_cases = book.scale(20, 3)
 results = [run_episode(c, ctl) for c in scenarios.suite("eval", n_cases)]
 print(Counter(r.outcome for r in results))

@@ -41,7 +41,9 @@ book.setup()
 #   velocity σ = 0.2 m/s), so the data also shows how to recover from off-nominal states.  A kick that
 #   would put the robot inside an inflated obstacle disc is rejected.
 # * Only **successful, collision-free** episodes (and no solver fallback) are kept, until the requested
-#   number of rollouts; rejected ones are counted.
+#   number of rollouts; rejected ones are counted.  "Successful" is judged by the evaluation protocol
+#   (chapter 01): an episode that needs longer than its time limit (7.75 s under `paper`) is rejected
+#   as a timeout, so the policies never learn from demonstrations the benchmark would fail.
 # * Every random number of an episode comes from its scenario seed, so the result is the same with any
 #   number of worker processes; chunks of episodes are written atomically, so an interrupted run resumes.
 #
@@ -50,11 +52,40 @@ book.setup()
 
 # %%
 import tempfile, pathlib
-from pierflow import collect, dataset, viz, viz_expert
+from pierflow.expert import collect
+from pierflow.expert import dataset
+from pierflow.viz import env as viz
+from pierflow.viz import expert as viz_expert
 tmp = pathlib.Path(tempfile.mkdtemp())
 live = collect.collect(book.scale(10, 2), tmp / "live.npz", workers=1, chunk=book.scale(5, 2))
 print(live.summary())
 print("attempts:", live.meta["attempts"], " rejected:", live.meta["rejected"], " kicks:", live.meta["perturb"])
+
+# %% [markdown]
+# ## The full dataset against the paper's
+#
+# The reference dataset is 2000 kept rollouts collected under the `paper` protocol
+# (`python -m pierflow collect --rollouts 2000 --workers 2 --seed 0 --out data/full_dataset.npz`; 43 MB,
+# rebuilt on demand, not shipped).  `python -m pierflow dataset-info` wrote its counts to
+# `data/results/expert_dataset.json`.  Our episodes are longer than the paper's (83.3 steps on
+# average); `python -m pierflow episode-length` drives the expert over the same training cases changing
+# one of our stated choices at a time, to see which explains the difference.
+
+# %%
+import json
+from pierflow.config import DATA_DIR
+info_path = DATA_DIR / "results" / "expert_dataset.json"
+if info_path.exists():
+    info = json.loads(info_path.read_text())
+    print(f"ours:  {info['episodes']} rollouts, {info['samples']:,} samples, "
+          f"{info['steps_per_episode']['mean']} steps per episode (from {info['attempts']} attempts, "
+          f"rejected {info['rejected']}), protocol {info['protocol']['name']} ({info['protocol']['max_time_s']} s)")
+    print(f"paper: {info['paper']['rollouts']} rollouts, {info['paper']['samples']:,} samples, "
+          f"{info['paper']['steps_per_episode']} steps per episode")
+length_path = DATA_DIR / "results" / "episode_length.json"
+if length_path.exists():
+    for name, row in json.loads(length_path.read_text())["variants"].items():
+        print(f"{name:>22}: {row['steps_mean']} steps ({row['successes']}/{row['episodes']}) - {row['what']}")
 
 # %% [markdown]
 # ## The file

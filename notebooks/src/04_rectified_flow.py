@@ -47,10 +47,11 @@ book.setup()
 # The minimiser is the *average* velocity of all lines passing through a point,
 # $\mathbf v^\star(\mathbf z,\tau) = \mathbb E[\mathbf z_1 - \mathbf z_0 \mid \mathbf z_\tau = \mathbf z]$, and integrating
 # $d\mathbf z/d\tau = \mathbf v^\star$ from noise carries the noise distribution onto the data distribution.
-# The toy lives in `pierflow.flow_toy`; the figures in `pierflow.viz_learning`.
+# The toy lives in `pierflow.policies.flow_toy`; the figures in `pierflow.viz.learning`.
 
 # %%
-from pierflow import flow_toy, viz_learning as vl
+from pierflow.policies import flow_toy
+from pierflow.viz import learning as vl
 
 x1 = flow_toy.two_modes(400, seed=0)
 x0 = np.random.default_rng(1).standard_normal((400, 2)).astype(np.float32)

@@ -46,14 +46,16 @@ book.setup()
 # $$\mathcal L_{state} = \mathbb E\Big[\tfrac1H\sum_{h=1}^H \|\hat{\mathbf x}_h - \mathbf x^{expert}_h\|_2^2\Big],\qquad
 # \mathcal L_{total} = \mathcal L_{flow} + \lambda_{phys}\mathcal L_{state},\ \lambda_{phys}=10 .$$
 #
-# `pierflow.kinematics.rollout` does this with cumulative sums, so it is differentiable in torch and
+# `pierflow.env.kinematics.rollout` does this with cumulative sums, so it is differentiable in torch and
 # the gradient of $\mathcal L_{state}$ reaches the network through $\hat{\mathbf A}_\theta$.
-# (Our one normalisation choice, documented in `pierflow.flow`: $\mathcal L_{flow}$ is a per-entry mean
+# (Our one normalisation choice, documented in `pierflow.policies.flow`: $\mathcal L_{flow}$ is a per-entry mean
 # over the 60 numbers; $\mathcal L_{state}$ is exactly Eq. 8.)
 
 # %%
-from pierflow import dataset, flow, viz_learning as vl
-from pierflow.kinematics import rollout
+from pierflow.expert import dataset
+from pierflow.policies import flow
+from pierflow.viz import learning as vl
+from pierflow.env.kinematics import rollout
 
 ds = dataset.load(dataset.SAMPLE)
 print(ds.summary())
@@ -85,7 +87,7 @@ vl.rollout_comparison(chunks);
 #
 # ## A short real training run
 #
-# The generic trainer `pierflow.train.train` (also `python -m pierflow train`) fits the observation
+# The generic trainer `pierflow.policies.train.train` (also `python -m pierflow train`) fits the observation
 # normaliser on the training split (90/10 by episode), runs Adam with a cosine learning-rate schedule,
 # computes validation losses after every epoch and keeps the best checkpoint.  In quick mode this is a
 # few dozen mini-batches on the small sample dataset: real, but far from converged.
@@ -93,7 +95,7 @@ vl.rollout_comparison(chunks);
 # %%
 import tempfile
 from pathlib import Path
-from pierflow.train import train
+from pierflow.policies.train import train
 
 work = Path(tempfile.mkdtemp())
 runs = {}
@@ -120,7 +122,7 @@ fig.tight_layout()
 
 # %%
 import pierflow
-from pierflow.networks import CheckpointError
+from pierflow.policies.networks import CheckpointError
 try:
     policy = pierflow.load_controller("pierflow")
     cfg = policy.checkpoint_config

@@ -39,9 +39,14 @@ book.setup()
 # $$\hat{\mathbf A}^{(m)}_t = \big(\mathbf z_0^{(m)} + \mathbf v_\theta(\mathbf z_0^{(m)}, 0, \mathbf S_t)\big)/\gamma_{scale}.$$
 
 # %%
-from pierflow import flow, selector, scenarios, sim, viz, viz_learning as vl
-from pierflow.controller import View
-from pierflow.networks import CheckpointError
+from pierflow.policies import flow
+from pierflow.policies import selector
+from pierflow.env import scenarios
+from pierflow.env import sim
+from pierflow.viz import env as viz
+from pierflow.viz import learning as vl
+from pierflow.env.controller import View
+from pierflow.policies.networks import CheckpointError
 
 bank = flow.latent_bank(8, seed=0)
 plt.imshow(bank, aspect="auto", cmap="coolwarm", vmin=-2.5, vmax=2.5); plt.colorbar()
@@ -65,8 +70,8 @@ except CheckpointError as exc:
     print("NOTE: no reference checkpoint yet -", exc, "\n-> training a small stand-in on the sample dataset")
     import tempfile
     from pathlib import Path
-    from pierflow import dataset
-    from pierflow.train import train
+    from pierflow.expert import dataset
+    from pierflow.policies.train import train
     tmp = Path(tempfile.mkdtemp()) / "pf"
     train("pierflow", dataset.SAMPLE, tmp, epochs=1, max_batches=book.scale(200, 20), progress=False, log=None)
     ctrl8 = pierflow.load_controller("pierflow", checkpoint=tmp, M=8)
@@ -134,7 +139,7 @@ vl.draw_candidates(v_close, p_close);
 # 10 Hz.  Below: the executed path and every fourth planned chunk (bold: the part that was executed).
 
 # %%
-from pierflow.policy import PierFlowController
+from pierflow.policies.pierflow_controller import PierFlowController
 ctrl2 = PierFlowController(ctrl8.network, M=2)               # the paper's setting: M = 2, k = 1, E = 2
 ep = sim.run_episode(scenarios.sample(7, "eval"), ctrl2, keep_plans=True)
 ax = viz.draw_scenario(scenarios.sample(7, "eval"))

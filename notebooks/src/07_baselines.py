@@ -40,10 +40,14 @@ from pierflow import book
 book.setup()
 
 # %%
-from pierflow import sim, scenarios, latency, viz_baselines as vb
-from pierflow.controller import View, PAPER_CONTROLLERS
+from pierflow.env import sim
+from pierflow.env import scenarios
+from pierflow.eval import latency
+from pierflow.viz import baselines as vb
+from pierflow.env.controller import View
+from pierflow.registry import PAPER_CONTROLLERS
 from pierflow.errors import PierflowError
-from pierflow.scenarios import Scenario
+from pierflow.env.scenarios import Scenario
 import torch
 torch.set_num_threads(1)
 ctrls = {}
@@ -69,7 +73,7 @@ for name, c in ctrls.items():
 #
 # $$u^* = \arg\min_u \lVert u - u_{nom}\rVert^2 \quad\text{s.t.}\quad 2 d_i^\top (u - v_{o,i}) \ge -\alpha h_i,\;\; |u_x|, |u_y| \le v_{max}.$$
 #
-# `pierflow.cbf` solves it with qpOASES through `casadi.conic` (OSQP is a switch away and gives the same
+# `pierflow.policies.cbf` solves it with qpOASES through `casadi.conic` (OSQP is a switch away and gives the same
 # answer, see `tests/test_cbf.py`).  When no command satisfies every row, it relaxes the rows by a common
 # slack and brakes instead of raising.  The figure shows the QP in the velocity plane, one second into a
 # case where a static obstacle sits exactly on the straight line to the goal.
@@ -135,7 +139,7 @@ print(f"CBF on {len(res)} eval cases: " + ", ".join(f"{k} {out.count(k)}" for k 
 # line to the goal and ask on which side the expert's chunk ends.
 
 # %%
-from pierflow import dataset
+from pierflow.expert import dataset
 data_file = dataset.DEFAULT_FULL if dataset.DEFAULT_FULL.exists() else dataset.SAMPLE
 if data_file.exists():
     ds = dataset.load(data_file)
@@ -191,22 +195,24 @@ for label, ch in chunks.items():
 # %% [markdown]
 # ## 3 · DDPM and DDIM: denoising step by step
 #
-# The diffusion policy learns to predict the noise in $x_t = \sqrt{\bar\alpha_t}\,x_0 + \sqrt{1-\bar\alpha_t}\,\epsilon$,
-# $x_0 = A$ (the same 60-d chunk and observation normaliser as PIER-Flow), with $T = 100$ steps of the
+# The diffusion policy sees $x_t = \sqrt{\bar\alpha_t}\,x_0 + \sqrt{1-\bar\alpha_t}\,\epsilon$ and predicts the clean
+# chunk $x_0 = A$ (x0-prediction, diffusers' `prediction_type="sample"`; section 3b shows why not the noise
+# $\epsilon$), on the same 60-d chunk and observation normaliser as PIER-Flow, with $T = 100$ steps of the
 # `squaredcos_cap_v2` schedule $\bar\alpha(u) = \cos^2\!\big(\tfrac{u + 0.008}{1.008}\tfrac{\pi}{2}\big)$, on the
 # same backbone with input $[x_t, \phi(t/T), \mathbf S_t]$.  Sampling reverses the process from pure noise.
 #
-# * **DDPM** (ancestral, all 100 steps): $\hat x_0 = (x_t - \sqrt{1-\bar\alpha_t}\,\hat\epsilon)/\sqrt{\bar\alpha_t}$
-#   (clipped to the chassis limits $\pm v_{max}$), then
+# * **DDPM** (ancestral, all 100 steps): $\hat x_0$ is the network's output (clipped to the chassis limits
+#   $\pm v_{max}$; an $\epsilon$-model gives $\hat x_0 = (x_t - \sqrt{1-\bar\alpha_t}\,\hat\epsilon)/\sqrt{\bar\alpha_t}$), then
 #   $x_{t-1} = \frac{\sqrt{\bar\alpha_{t-1}}\beta_t}{1-\bar\alpha_t}\hat x_0 + \frac{\sqrt{\alpha_t}(1-\bar\alpha_{t-1})}{1-\bar\alpha_t}x_t + \sigma_t z$.
 # * **DDIM** ($\eta = 0$, 8 steps $84, 72, \dots, 0$, diffusers' "leading" spacing): the same weights,
-#   $x_{prev} = \sqrt{\bar\alpha_{prev}}\,\hat x_0 + \sqrt{1-\bar\alpha_{prev}}\,\hat\epsilon$, deterministic.
+#   $x_{prev} = \sqrt{\bar\alpha_{prev}}\,\hat x_0 + \sqrt{1-\bar\alpha_{prev}}\,\hat\epsilon$ with
+#   $\hat\epsilon = (x_t - \sqrt{\bar\alpha_t}\,\hat x_0)/\sqrt{1-\bar\alpha_t}$, deterministic.
 #
 # Why $x_0 = A$ and not PIER-Flow's amplified $\gamma_{scale} A$?  Diffusers' conventions (unit noise,
 # `clip_sample_range = 1`) and Diffusion Policy assume data in $[-1, 1]$, which the chassis limits give
 # us.  At scale 10 the whole decision would fall into the last few nearly pure-noise steps, where
 # $\epsilon$-prediction cannot resolve $x_0$; on the sample dataset the sampled chunks were then four to
-# five times further from the expert's (see the docstring of `pierflow.diffusion`, and exercise 6).
+# five times further from the expert's (see the docstring of `pierflow.policies.diffusion`, and exercise 6).
 #
 # `tests/test_bc_diffusion.py` checks the schedule and both steps against diffusers' schedulers.  Below,
 # four chains from four noise seeds on the head-on state: the noisy chunks $x_t$ (solid, rolled out
@@ -225,6 +231,61 @@ if "ddpm" in ctrls:
     _, traj = model.denoise(obs4, "ddim", noise=noise[:9], trajectory=True)
     vb.plot_denoising(view, traj, gamma=model.gamma_scale,
                       title="DDIM: 8 steps (eta = 0) on the same weights and seeds");
+
+# %% [markdown]
+# ## 3b · What should the network predict?  Noise or the clean chunk
+#
+# The two targets carry the same information: $x_0 = (x_t - \sqrt{1-\bar\alpha_t}\,\epsilon)/\sqrt{\bar\alpha_t}$.
+# Their losses do not.  An error $e$ in $\hat\epsilon$ is an error $e\sqrt{(1-\bar\alpha_t)/\bar\alpha_t}$ in
+# $\hat x_0$, so the $\epsilon$ loss is the $x_0$ loss weighted by the signal-to-noise ratio
+# $\bar\alpha_t/(1-\bar\alpha_t)$: about 1600 at $t = 0$ and 0.06 at $t = 84$, DDIM's first step.  Training
+# spends itself on the low-noise steps, where $x_t$ alone nearly gives $x_0$ away and the obstacles do not
+# matter, and almost ignores the high-noise steps where the avoidance decision is made.  The first
+# reproduction trained exactly that ($\epsilon$-prediction, shipped as `data/checkpoints/ddpm-epsilon`);
+# the reference DDPM now predicts $x_0$.  Three measurements on the same backbone and data:
+#
+# 1. the error of the one-step $\hat x_0$ at each step $t$ (validation states, fixed noise);
+# 2. how strongly the first layer listens to the 15 obstacle inputs of $\mathbf S_t$ (weight norm);
+# 3. what the closed loop does with each (DDIM-8, validation-family cases).
+
+# %%
+from pierflow.config import DATA_DIR
+from pierflow.env.observation import OBSTACLES
+from pierflow.expert import dataset
+from pierflow.policies import networks
+from pierflow.policies.diffusion import DiffusionController
+
+preds = {}
+for label, name in (("epsilon-prediction", "ddpm-epsilon"), ("x0-prediction", "ddpm")):
+    try:
+        preds[label] = networks.load_checkpoint(DATA_DIR / "checkpoints" / name, expect_kind="ddpm")[0]
+    except PierflowError as exc:
+        print(f"{label}: not available ({exc})")
+sample = dataset.load(dataset.SAMPLE)
+_, val_idx = dataset.split(sample)
+idx = np.asarray(val_idx)[:book.scale(4000, 500)]
+obs_v = torch.as_tensor(sample.obs[idx], dtype=torch.float32)
+act_v = torch.as_tensor(sample.actions[idx], dtype=torch.float32)
+steps = [0, 12, 24, 36, 48, 60, 72, 84, 96]
+errors = {label: [m.x0_error(obs_v, act_v, t) for t in steps] for label, m in preds.items()}
+for label, errs in errors.items():
+    print(f"{label:>19}: x0 error " + " ".join(f"t={t}: {e:.4f}" for t, e in zip(steps, errs)))
+vb.plot_x0_error_by_step(steps, errors);
+
+# %%
+weights = dict(preds)
+for name in ("bc", "pierflow"):
+    if name in ctrls:
+        weights[name] = ctrls[name].model if name == "bc" else ctrls[name].network
+for label, m in weights.items():
+    print(f"{label:>19}: first-layer weight norm on the obstacle inputs {networks.input_weight_norm(m.net, OBSTACLES):6.1f}")
+
+# %%
+n_cl = book.scale(100, 6)
+for label, m in preds.items():
+    res = sim.run_batch(scenarios.suite("val", n_cl), DiffusionController(m, "ddim"))
+    out = [r.outcome for r in res]
+    print(f"{label:>19}, DDIM-8 on {n_cl} val cases: " + ", ".join(f"{o} {out.count(o)}" for o in sim.OUTCOMES))
 
 # %% [markdown]
 # ## 4 · The latency ladder
@@ -276,7 +337,7 @@ for name in ("cbf", "bc", "ddim", "ddpm", "pierflow"):
 #    plot success rate and latency against $s$.  Where does DDIM with few steps break down, and why does
 #    the rectified flow not (chapter 04)?
 # 5. **Fixed noise.** The diffusion controllers draw fresh (seeded) noise at every decision, like
-#    Diffusion Policy.  Load `make_ddim(fresh_noise=False)` (`from pierflow.diffusion import make_ddim`),
+#    Diffusion Policy.  Load `make_ddim(fresh_noise=False)` (`from pierflow.policies.diffusion import make_ddim`),
 #    which reuses one fixed noise sample for every decision (a deterministic function of $\mathbf S_t$,
 #    like PIER-Flow's fixed latents), and compare the success rate.  Why does a fixed sample of a
 #    diffusion model behave so differently from the flow's noise-mean candidate?

@@ -25,13 +25,14 @@
 #   the step (both move linearly over a step, so the closest approach is found in closed form: a
 #   *swept* check that a fast pass-through cannot slip through);
 # * *success* — the robot centre is within 0.1 m of the goal;
-# * *timeout* — 15 s have passed.  A timeout while standing still for the last 3 s is flagged
-#   *frozen* (the CBF's "freezing robot").
+# * *timeout* — the protocol's time limit has passed (7.75 s under the `paper` protocol; below).
+#   A timeout while standing still for the last 3 s is flagged *frozen* (the CBF's "freezing
+#   robot"); the others are *slow* (still moving, e.g. escorted around an obstacle).
 #
 # **Metrics.** Rates are fractions of the $n$ episodes with a 95 % Wilson score interval
 # $$\frac{\hat p + \frac{z^2}{2n} \pm z\sqrt{\frac{\hat p(1-\hat p)}{n} + \frac{z^2}{4n^2}}}{1 + \frac{z^2}{n}},\qquad z = 1.96;$$
 # the minimum clearance is the mean over episodes of the smallest surface distance of the episode;
-# the latency is the single-query decision time of the latency protocol (`pierflow.latency`): warm
+# the latency is the single-query decision time of the latency protocol (`pierflow.eval.latency`): warm
 # up, then time `controller.plan(view)` along the controller's own closed-loop episodes.
 #
 # **How it runs fast.** Learned controllers step all episodes in lockstep with one batched network call
@@ -48,16 +49,61 @@ from pierflow import book
 book.setup()
 
 # %% [markdown]
-# ## The shipped run
+# ## The protocol: recovering a rule the paper does not state
 #
-# `data/results/benchmark.json` is the reference run made with
-# `python -m pierflow bench --controllers pierflow,mpc,cbf,bc,ddpm,ddim --episodes 2000 --seed 0 --out data/results/benchmark.json`.
+# Table II reports timeouts, but the paper never says after how long an episode times out.  That
+# number decides the table: a lenient limit turns every slow success into a success and hides exactly
+# the failures that separate the methods.  How can a reproduction recover it honestly?
+#
+# * **No controller sees the limit.** An episode run under a long limit can be re-scored exactly under
+#   any shorter one: a success or collision after the new limit becomes a timeout at it
+#   (`calibrate.rescore`; `tests/test_protocol.py` checks that this equals running under the shorter limit).
+# * **Calibrate on the rows that do not learn, on cases that are not reported.**  We run the MPC expert
+#   and the CBF once on 1000 *validation*-family cases with a 15 s limit, and pick the limit on a 0.25 s
+#   grid whose MPC and CBF success and timeout rates lie closest to the paper's.  No learned controller's
+#   row and no evaluation case is looked at, so the choice cannot flatter PIER-Flow.
+#
+# The rule and its result are frozen as one named object, `pierflow.env.protocol.PAPER`; every results
+# file and dataset records it.  `python -m pierflow calibrate --episodes 1000 --out ... --figure ...` made
+# the shipped table.
 
 # %%
+import json
 from pathlib import Path
 from IPython.display import Markdown, display
-from pierflow import bench, viz_bench
+from pierflow.config import DATA_DIR
+from pierflow.env import protocol as protocols
+from pierflow.eval import bench, calibrate
+from pierflow.viz import eval as viz_bench
 
+print(protocols.PAPER)
+cal_path = DATA_DIR / "results" / calibrate.CALIBRATION_FILE
+cal = json.loads(cal_path.read_text()) if cal_path.exists() else None
+if cal is not None:
+    display(Markdown(viz_bench.calibration_markdown(cal)))
+    viz_bench.figure_calibration(cal);
+
+# %% [markdown]
+# What the limit does to the first reproduction's Table II, which ran under a lenient 15 s
+# (`lenient-15s`, kept so that old numbers stay reproducible): re-scored at shorter limits, the MPC and
+# CBF rows move onto the paper's around the calibrated limit, and the learned rows lose their slow tail.
+
+# %%
+if Path(bench.SHIPPED_LENIENT).exists():
+    old = bench.load_results(bench.SHIPPED_LENIENT)
+    names = [n for n in ("mpc", "cbf", "bc", "pierflow") if n in old["controllers"]]
+    table = calibrate.protocol_table(old, limits=(15.0, 8.0, 7.75, 7.5, 7.25), names=names)
+    display(Markdown(viz_bench.rescore_markdown(table, names)))
+
+# %% [markdown]
+# ## The shipped run
+#
+# `data/results/benchmark.json` is the reference run under the `paper` protocol (data/README.md names
+# the commands).  Beside the paper's six rows it has the expert without its multi-start
+# (`mpc-single-start`, the paper's expert has no such trick) and the first reproduction's CBF with half
+# the margin (`cbf-half-margin`).
+
+# %%
 shipped = bench.load_results(bench.SHIPPED) if Path(bench.SHIPPED).exists() else None
 if shipped is None:
     print(f"{bench.SHIPPED} is missing: make it with\n  python -m pierflow bench "
@@ -83,7 +129,7 @@ if shipped is not None:
 # separate the paper's PIER-Flow (98.85 %) from its MPC (97.45 %)?
 
 # %%
-from pierflow.stats import wilson
+from pierflow.eval.stats import wilson
 
 for n in (100, 500, 2000, 10000):
     a, b = wilson(round(0.9885 * n), n), wilson(round(0.9745 * n), n)
@@ -134,7 +180,7 @@ if who is None:
     print("no failed episodes to show")
 else:
     rows = viz_bench.failed_episodes(doc, who)[:book.scale(6, 3)]
-    cases_f, results_f = bench.rerun(rows, who)
+    cases_f, results_f = bench.rerun(rows, who, protocol=doc["protocol"].get("name", "lenient-15s"))
     print(f"{viz_bench.label(who)}: replayed outcomes", [r.outcome for r in results_f],
           "recorded", [r["outcome"] for r in rows])
     viz_bench.draw_failures(cases_f, who, results_f);
@@ -145,7 +191,7 @@ else:
 
 # %%
 if who is not None and "mpc" in names and who != "mpc":
-    _, results_mpc = bench.rerun(rows, "mpc")
+    _, results_mpc = bench.rerun(rows, "mpc", protocol=doc["protocol"].get("name", "lenient-15s"))
     print("MPC on the same cases:", [r.outcome for r in results_mpc])
     viz_bench.draw_failures(cases_f, "mpc", results_mpc);
 

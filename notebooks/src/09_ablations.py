@@ -47,7 +47,9 @@ book.setup()
 import json
 from pathlib import Path
 from IPython.display import Markdown, display
-from pierflow import ablate, bench, viz_bench
+from pierflow.eval import ablate
+from pierflow.eval import bench
+from pierflow.viz import eval as viz_bench
 from pierflow.config import DATA_DIR
 
 SHIPPED = DATA_DIR / "results" / "ablations.json"
@@ -69,8 +71,10 @@ if abl is not None:
 # the single step lands somewhere else than the integrated ODE.
 
 # %%
-from pierflow import scenarios, sim, viz
-from pierflow.controller import View
+from pierflow.env import scenarios
+from pierflow.env import sim
+from pierflow.viz import env as viz
+from pierflow.env.controller import View
 
 have_policy = bench.available(["pierflow"]) == ["pierflow"]
 if have_policy:

@@ -24,9 +24,9 @@
 #   for the MPC with a tail to 454 ms, ≈ 692 ms for DDIM (Table III).
 #
 # This chapter emulates that deployment in software, so that we can watch **latency become dead time and
-# dead time become collisions**.  Everything runs through `pierflow.deploy` (the event loop),
-# `pierflow.lidar` (the perception pipeline) and `pierflow.scene` (the meshcat animation); the chassis,
-# the collision checks and the outcomes are the simulator's own (`pierflow.sim.BatchSim`).
+# dead time become collisions**.  Everything runs through `pierflow.deploy.loop` (the event loop),
+# `pierflow.deploy.lidar` (the perception pipeline) and `pierflow.deploy.scene` (the meshcat animation); the chassis,
+# the collision checks and the outcomes are the simulator's own (`pierflow.env.sim.BatchSim`).
 #
 # | stage | rate | what happens |
 # |---|---|---|
@@ -44,7 +44,10 @@ from pierflow import book
 book.setup()
 
 # %%
-from pierflow import deploy, lidar, scene, viz_deploy as vd
+from pierflow import deploy
+from pierflow.deploy import lidar
+from pierflow.deploy import scene
+from pierflow.viz import deploy as vd
 import torch
 torch.set_num_threads(1)
 ctrls = {}
@@ -60,7 +63,7 @@ print("controllers:", ", ".join(ctrls), "| main example:", main)
 # ## 1 · The timing diagram (Fig. 4), from a real run
 #
 # With $f_{ctrl} = 20$ Hz and $f_{plan} = 10$ Hz the chassis executes $E = f_{ctrl}/f_{plan} = 2$ commands of
-# each chunk before the next chunk arrives.  The event rules of `pierflow.deploy`:
+# each chunk before the next chunk arrives.  The event rules of `pierflow.deploy.loop`:
 #
 # 1. A LiDAR frame arrives at $t_f$ (half a chassis period after a tick: the two loops have independent timers).
 # 2. If the planner is free, it plans from that frame. The plan is usable only at $t_{ready} = t_f + L$,
@@ -107,7 +110,7 @@ plt.tight_layout()
 # The paper's tracking module (Sec. VI-A): scans *"truncated to a valid range of 0.25 m to 3.0 m and
 # transformed into the robot's odometry frame"*, *"Non-Maximum Suppression clustering with a spatial
 # threshold of 0.5 m"*, and *"a temporal matching filter … utilizing an exponential moving average to
-# smooth instantaneous velocity vectors"*. `pierflow.lidar` implements each stage:
+# smooth instantaneous velocity vectors"*. `pierflow.deploy.lidar` implements each stage:
 #
 # **Scan.** Beam $i$ leaves the robot centre $\mathbf p$ along $\mathbf d_i = (\cos(\theta + \phi_i), \sin(\theta + \phi_i))$.
 # It meets a disk (centre $\mathbf c$, radius $r$) at $s = b - \sqrt{b^2 - q}$ with $b = \mathbf d_i^\top(\mathbf c - \mathbf p)$,
@@ -208,7 +211,7 @@ vd.plot_latency_cdf(table["runs"]);
 # %%
 for name in ctrls:
     r = deploy.deploy("multi-dynamic", ctrls[name], latency="live", controller_name=name)
-    lat = pierflow.stats.summarize_ms(r.latency_ms)
+    lat = pierflow.eval.stats.summarize_ms(r.latency_ms)
     print(f"{name:>8} live: {r.outcome:9s} mean {lat['mean']:7.2f} ms  max {lat['max']:7.2f} ms   "
           f"(edge: {table['runs'][('multi-dynamic', name)].outcome})")
 
@@ -229,7 +232,7 @@ plt.xscale("log")
 # %% [markdown]
 # ## 5 · The meshcat animation
 #
-# `pierflow.scene` draws the run in meshcat: the chassis with its four mecanum wheels, the obstacles as
+# `pierflow.deploy.scene` draws the run in meshcat: the chassis with its four mecanum wheels, the obstacles as
 # cylinders with their inflated safety ring, the goal, the trail, and each plan's candidate chunks rolled
 # out with Eq. (2) from the pose of its frame — the **selected** one green, the **rejected** ones red —
 # visible from the tick the plan became usable until the next one replaced it. `static_html()` packs the
@@ -273,6 +276,46 @@ inj = r.faults["injected"]
 print(r.outcome, f"| {len(inj['dropped_frames'])} frames dropped, {len(inj['latency_spikes'])} spikes of 300 ms, "
       f"range noise {inj['noise_sigma_m']} m, centre error mean {r.perception['pos_err_m']['mean']} m")
 vd.plot_timing(r, 0.0, 3.0, title="10 % frames lost, 20 % plans +300 ms, 5 cm range noise");
+
+# %% [markdown]
+# ## 7 · The policy as an artifact a robot can load
+#
+# A robot does not run this package.  `python -m pierflow export --controller pierflow --out DIR` writes
+# the decision network as ONNX (float32 and int8) and a JSON contract: input names and shapes, the
+# observation normalisation (folded into the graph), the latent bank, the output layout
+# ($M$ candidates $\times H \times 3$, in m/s and rad/s), $\gamma_{scale}$, the selector's parameters and the
+# checkpoint's hash.  A robot-side loop needs only those files, ONNX Runtime and the numbers in the
+# contract; below `pierflow.sim` stands in for the robot and its perception.
+
+# %%
+import json
+import tempfile
+from pathlib import Path
+
+import onnxruntime as ort
+
+from pierflow.env import scenarios
+from pierflow.env.sim import BatchSim
+from pierflow.eval.export import export
+from pierflow.policies.selector import feasibility_cost
+
+out = Path(tempfile.mkdtemp()) / "export"
+export(out)                                   # = python -m pierflow export --controller pierflow --out DIR
+contract = json.loads((out / "contract.json").read_text())
+net = ort.InferenceSession(str(out / contract["files"]["int8"]["path"]), providers=["CPUExecutionProvider"])
+sel, E_exec = contract["selector"], contract["execution"]["execute_steps"]
+
+robot = BatchSim([scenarios.sample(0, "eval")])   # stands in for the robot and its perception
+while not robot.done[0]:
+    view = robot.view([0]).item(0)               # on the robot: LiDAR tracking -> S_t (24) and the K threats
+    cand = net.run(None, {"obs": view.obs[None].astype(np.float32)})[0][0]    # (M, H, 3)
+    costs = feasibility_cost(cand, view.threats, view.obs[3:5], E=sel["E"], dt=sel["dt_s"], margin=sel["margin_m"])
+    chunk = cand[int(np.argmin(costs))]          # ties -> candidate 0, the noise mean
+    for u in chunk[:E_exec]:                     # the chassis runs E commands at 20 Hz, then we replan
+        robot.step(u[None])
+        if robot.done[0]:
+            break
+print(robot.result(0).outcome, f"{robot.t[0]:.2f} s;", "files:", sorted(p.name for p in out.iterdir()))
 
 # %% [markdown]
 # ## Exercises

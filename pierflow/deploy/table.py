@@ -1,0 +1,93 @@
+"""The Table III analogue: every deployment scenario x controller, its markdown, JSON and figures (Sec. VI-C).
+
+``run_table`` runs the four scenarios (``pierflow.deploy.scenarios``) for each controller through
+the deployment loop under one latency source, as the paper's real-robot table does for
+PIER-Flow, MPC, CBF and DDIM.  ``write_table`` writes the rows and every run's JSON, the markdown
+table, the per-step latency CDF (Fig. 6) and the trajectories (Fig. 7) with
+``pierflow.viz.deploy``, and optionally the meshcat scene of one run (``pierflow.deploy.scene``).
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from ..io import atomic_write_json, atomic_write_text
+from ..registry import load_controller
+from .loop import deploy
+from .scenarios import SCENARIOS, scenario
+
+TABLE_CONTROLLERS = ("pierflow", "mpc", "cbf", "ddim")
+
+
+def run_table(controllers=TABLE_CONTROLLERS, scenarios=tuple(SCENARIOS), latency="edge", seed: int = 0,
+              log=print, keep_plans: bool = False, **kw) -> dict:
+    """Every scenario x controller under one latency source; ``{"rows", "runs", "unavailable"}``.
+
+    ``runs[(scenario, controller)]`` holds the ``DeployResult``.  A controller that cannot be
+    loaded (e.g. its checkpoint is missing) is listed under ``unavailable`` with the reason.
+    """
+    rows, runs, unavailable = [], {}, {}
+    for name in controllers:
+        try:
+            ctrl = load_controller(name) if isinstance(name, str) else name
+        except Exception as exc:
+            unavailable[name] = f"{type(exc).__name__}: {exc}"
+            log(f"  {name}: unavailable ({unavailable[name]})")
+            continue
+        cname = name if isinstance(name, str) else ctrl.name
+        for sname in scenarios:
+            t0 = time.perf_counter()
+            r = deploy(sname, ctrl, latency=latency, seed=seed, keep_plans=keep_plans,
+                       controller_name=cname, **kw)
+            runs[(sname, cname)] = r
+            rows.append(r.table_row())
+            log(f"  {sname:15s} {cname:9s} {r.outcome:9s} t={r.time_s:5.2f}s path={r.path_m:4.2f}m "
+                f"latency mean={rows[-1]['mean_latency_ms']} max={rows[-1]['max_latency_ms']} ms "
+                f"({time.perf_counter() - t0:.1f} s wall)")
+    return {"rows": rows, "runs": runs, "unavailable": unavailable}
+
+
+def table_markdown(rows, unavailable=None) -> str:
+    """Table III analogue as markdown (outcome, time and path for successes, clearance, mean/max latency)."""
+    lines = ["| Scenario | Method | Outcome | Time (s) | Path (m) | Min clearance (m) | Mean latency (ms) "
+             "| Max latency (ms) |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        ok = r["outcome"] == "success"
+        lat = (f"{r['mean_latency_ms']:.2f} | {r['max_latency_ms']:.2f}" if r["mean_latency_ms"] is not None
+               else "- | -")
+        clear = "-" if r["min_clearance_m"] is None else f"{r['min_clearance_m']:.3f}"
+        lines.append(f"| {r['scenario']} | {r['controller']} | {r['outcome']} | {r['time_s'] if ok else '-'} | "
+                     f"{r['path_m'] if ok else '-'} | {clear} | {lat} |")
+    for name, why in (unavailable or {}).items():
+        lines.append(f"| (all) | {name} | unavailable: {why} | - | - | - | - | - |")
+    return "\n".join(lines) + "\n"
+
+
+def write_table(result: dict, out, latency: str, seed: int, html=None, log=print) -> list[Path]:
+    """Write the table JSON (with every run), its markdown, the latency CDF and trajectory figures."""
+    from ..eval.stats import machine_info
+    from ..viz import deploy as viz_deploy
+    out = Path(out)
+    runs = result["runs"]
+    doc = {"version": 1, "latency": latency, "seed": seed, "machine": machine_info(),
+           "source": "python -m pierflow deploy --all", "rows": result["rows"],
+           "unavailable": result["unavailable"],
+           "latency_models": {f"{s}/{c}": r.latency_model for (s, c), r in runs.items()},
+           "runs": [r.to_json() for r in runs.values()]}
+    written = [atomic_write_json(out, doc, indent=None)]
+    written.append(atomic_write_text(out.with_suffix(".md"), table_markdown(result["rows"], result["unavailable"])))
+    written += viz_deploy.save_table_figures(runs, out.parent)
+    if html is not None and runs:
+        md = [k for k in runs if k[0] == "multi-dynamic"]
+        key = ("multi-dynamic", "pierflow") if ("multi-dynamic", "pierflow") in runs else (md or list(runs))[0]
+        written.append(_write_scene(key[0], key[1], latency, seed, html))
+    for p in written:
+        log(f"wrote {p}")
+    return written
+
+
+def _write_scene(sname, cname, latency, seed, html) -> Path:
+    """Rerun one table entry keeping its plans and write its meshcat scene."""
+    from . import scene
+    r = deploy(sname, cname, latency=latency, seed=seed, keep_plans=True)
+    return scene.write_html(r, scenario(sname), html)

@@ -1,0 +1,295 @@
+"""The mecanum chassis simulator (dt = 0.05 s), batched: N episodes step in lockstep.
+
+Chassis model
+    Commands saturate at the chassis limits (|v_x|, |v_y| <= V_MAX, |omega| <= W_MAX); a
+    non-finite command is replaced by zero (brake).  The body velocity follows the command
+    through a first-order lag with time constant TAU_V = 0.1 s, discretised exactly:
+    ``v <- v + (1 - exp(-dt / TAU_V)) (u - v)``.  The pose then moves by Eq. (2) with the new
+    body velocity.  The lag is why the randomised initial velocities of the scenarios matter.
+
+Outcomes (exactly one per episode, checked in this order after every step)
+    ``collision``: the robot disk (R_ROB) meets an obstacle disk at any time *during* the step.
+        Both move linearly over the step, so the closest approach is found in closed form
+        (a swept check that catches a fast pass-through an end-of-step check would miss).
+    ``success``: the robot centre is within GOAL_TOL of the goal.
+    ``timeout``: the episode time reaches ``max_time_s``.
+
+Metrics: time, path length, minimum clearance (surface distance, swept), and, for the
+single-episode runner, the per-plan controller latency.  A timeout is flagged ``frozen``
+when the robot's mean speed over the last FREEZE_WINDOW_S was below FREEZE_SPEED (the
+CBF's freezing robot, reported apart from other timeouts).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..config import CMD_LIMITS, DT, TAU_V
+from . import protocol as protocols
+from .controller import Controller, View
+
+OUTCOMES = ("success", "collision", "timeout")
+LAG = 1.0 - math.exp(-DT / TAU_V)
+FREEZE_WINDOW_S = 3.0
+FREEZE_SPEED = 0.05
+
+
+def saturate(u):
+    """Clip commands ``(..., 3)`` to the chassis limits; non-finite entries become 0."""
+    u = np.where(np.isfinite(u), u, 0.0)
+    lim = np.array(CMD_LIMITS)
+    return np.clip(u, -lim, lim)
+
+
+def chassis_step(state, u, dt: float = DT, lag: float = LAG):
+    """One step of the lagged chassis on ``state (..., 6)`` under saturated command ``u (..., 3)``."""
+    v = state[..., 3:6] + lag * (saturate(u) - state[..., 3:6])
+    th = state[..., 2]
+    c, s = np.cos(th), np.sin(th)
+    out = np.empty_like(state)
+    out[..., 0] = state[..., 0] + (v[..., 0] * c - v[..., 1] * s) * dt
+    out[..., 1] = state[..., 1] + (v[..., 0] * s + v[..., 1] * c) * dt
+    out[..., 2] = th + v[..., 2] * dt
+    out[..., 3:6] = v
+    return out
+
+
+def swept_min_distance(p0, p1, q0, q1):
+    """Smallest centre distance of two points moving linearly from p0->p1 and q0->q1.
+
+    All ``(..., 2)``; returns ``(...)``.  The relative position is ``d(s) = a + s b`` for
+    ``s`` in [0, 1]; its norm is minimal at ``s* = clip(-a.b / b.b, 0, 1)``.
+    """
+    a = p0 - q0
+    b = (p1 - p0) - (q1 - q0)
+    bb = np.sum(b * b, axis=-1)
+    s = np.clip(-np.sum(a * b, axis=-1) / np.where(bb > 1e-12, bb, 1.0), 0.0, 1.0)
+    s = np.where(bb > 1e-12, s, 0.0)
+    d = a + s[..., None] * b
+    return np.sqrt(np.sum(d * d, axis=-1))
+
+
+def pad_obstacles(scenarios):
+    """Stack the obstacles of several scenarios into ``(N, n_max, 5)`` plus a ``(N, n_max)`` mask."""
+    n_max = max([len(s.obstacles) for s in scenarios] + [0])
+    obst = np.zeros((len(scenarios), n_max, 5))
+    mask = np.zeros((len(scenarios), n_max), bool)
+    for i, s in enumerate(scenarios):
+        n = len(s.obstacles)
+        obst[i, :n] = s.obstacles
+        mask[i, :n] = True
+    obst[~mask] = [1e6, 1e6, 0.0, 0.0, 0.0]   # padding rows sit far away
+    return obst, mask
+
+
+class BatchSim:
+    """N episodes in lockstep.  Finished episodes stop moving and keep their outcome.
+
+    ``protocol`` (name or ``Protocol``, default ``paper``) gives the goal tolerance and robot
+    radius, and refuses scenarios it cannot score; each scenario's ``max_time_s`` is its limit.
+    ``lag`` is the chassis' per-step velocity lag (``LAG``; 1 is an ideal chassis, chapter 03's
+    episode-length study).
+    """
+
+    def __init__(self, scenarios, dt: float = DT, protocol=None, lag: float = LAG):
+        self.scenarios = list(scenarios)
+        self.lag = float(lag)
+        self.protocol = protocols.get(protocol)
+        for s in self.scenarios:
+            self.protocol.check(s)
+        self.goal_tol, self.r_rob = self.protocol.goal_tol_m, self.protocol.robot_radius_m
+        self.dt = dt
+        n = len(self.scenarios)
+        self.state = np.stack([s.start for s in self.scenarios]).astype(float)
+        self.goal = np.stack([s.goal for s in self.scenarios]).astype(float)
+        self.obstacles, self.mask = pad_obstacles(self.scenarios)
+        self.max_time = np.array([s.max_time_s for s in self.scenarios])
+        self.t = np.zeros(n)
+        self.steps = np.zeros(n, int)
+        self.u_prev = np.zeros((n, 3))
+        self.done = np.zeros(n, bool)
+        self.outcome = np.array([""] * n, dtype=object)
+        self.path = np.zeros(n)
+        self.min_clearance = np.full(n, np.inf)
+        self._update_clearance(self.state[:, :2], self.state[:, :2], self.obstacles, self.obstacles,
+                               self.mask, np.ones(n, bool))
+        self.speed_hist: list[np.ndarray] = []
+
+    def __len__(self):
+        return len(self.scenarios)
+
+    @property
+    def active(self) -> np.ndarray:
+        return ~self.done
+
+    def view(self, idx=None) -> View:
+        """The batched view of episodes ``idx`` (default: all active ones)."""
+        idx = np.flatnonzero(self.active) if idx is None else np.asarray(idx)
+        return View(t=self.t[idx], state=self.state[idx], goal=self.goal[idx],
+                    obstacles=self.obstacles[idx], mask=self.mask[idx], u_prev=self.u_prev[idx])
+
+    def _update_clearance(self, p0, p1, q0, q1, mask, act):
+        """Swept surface distance over one step; updates the minimum, returns who collided."""
+        if q0.shape[1] == 0:
+            return np.zeros(len(p0), bool)
+        d = swept_min_distance(p0[:, None, :], p1[:, None, :], q0[..., :2], q1[..., :2])
+        surf = np.where(mask, d - self.r_rob - q0[..., 4], np.inf)
+        clearance = surf.min(axis=1)
+        self.min_clearance[act] = np.minimum(self.min_clearance[act], clearance)
+        return clearance < 0.0
+
+    def step(self, u) -> np.ndarray:
+        """Apply commands ``u (N, 3)`` (rows of finished episodes are ignored) for one step.
+
+        Returns the indices of episodes that finished in this step.
+        """
+        act = self.active
+        if not act.any():
+            return np.zeros(0, int)
+        u = saturate(np.asarray(u, dtype=float)[act])
+        s0 = self.state[act]
+        s1 = chassis_step(s0, u, self.dt, self.lag)
+        q0 = self.obstacles[act]
+        q1 = q0.copy()
+        q1[..., 0:2] += q1[..., 2:4] * self.dt
+        hit = self._update_clearance(s0[:, :2], s1[:, :2], q0, q1, self.mask[act], act)
+        self.state[act] = s1
+        self.obstacles[act] = q1
+        self.u_prev[act] = u
+        self.path[act] += np.linalg.norm(s1[:, :2] - s0[:, :2], axis=1)
+        self.t[act] += self.dt
+        self.steps[act] += 1
+        speed = np.zeros(len(self))
+        speed[act] = np.linalg.norm(s1[:, 3:5], axis=1)
+        self.speed_hist.append(speed)
+        reached = np.linalg.norm(s1[:, :2] - self.goal[act, :2], axis=1) <= self.goal_tol
+        late = self.t[act] >= self.max_time[act] - 1e-9
+        idx = np.flatnonzero(act)
+        out = np.where(hit, "collision", np.where(reached, "success", np.where(late, "timeout", "")))
+        fin = out != ""
+        self.outcome[idx[fin]] = out[fin]
+        self.done[idx[fin]] = True
+        return idx[fin]
+
+    def frozen(self, i: int) -> bool:
+        """Whether episode ``i`` timed out while (nearly) standing still: the freezing robot."""
+        if self.outcome[i] != "timeout":
+            return False
+        w = max(1, int(round(FREEZE_WINDOW_S / self.dt)))
+        recent = [h[i] for h in self.speed_hist[-w:]]
+        return bool(np.mean(recent) < FREEZE_SPEED)
+
+    def result(self, i: int, cls=None, **extra) -> "EpisodeResult":
+        """Episode ``i``'s record (``cls``: a subclass of ``EpisodeResult`` with more fields)."""
+        clear = self.min_clearance[i]
+        return (cls or EpisodeResult)(scenario=self.scenarios[i].id, outcome=str(self.outcome[i]),
+                             time_s=float(self.t[i]), path_m=float(self.path[i]),
+                             min_clearance_m=float(clear) if np.isfinite(clear) else None,
+                             frozen=self.frozen(i), **extra)
+
+
+@dataclass
+class EpisodeResult:
+    """What one episode produced.  ``trajectory`` rows: ``[t, x, y, theta, vx, vy, omega]``."""
+
+    scenario: str
+    outcome: str
+    time_s: float
+    path_m: float
+    min_clearance_m: float | None
+    frozen: bool = False
+    latency_ms: list = field(default_factory=list)
+    trajectory: np.ndarray | None = None
+    commands: np.ndarray | None = None
+    plans: list = field(default_factory=list)
+
+    def row(self, controller: str) -> dict:
+        """The per-episode row of the results JSON (DESIGN.md)."""
+        return {"controller": controller, "scenario": self.scenario, "outcome": self.outcome,
+                "time_s": round(self.time_s, 4), "path_m": round(self.path_m, 4),
+                "min_clearance_m": None if self.min_clearance_m is None else round(self.min_clearance_m, 4),
+                "frozen": self.frozen}
+
+
+@dataclass
+class EpisodeHooks:
+    """Optional hooks of ``run_episode``: the one closed loop that every part reuses.
+
+    ``decide(view) -> Plan`` replaces ``controller.plan`` (the latency protocol times inside it);
+    ``before_plan(sim)`` runs before each plan after the first step (expert collection kicks the
+    state there); ``after_plan(sim, view, plan, ms)`` sees each decision before its commands
+    run (recording); ``stop() -> bool`` ends the episode early, before a plan (a budget of
+    queries or steps).  An episode ended by ``stop`` has no outcome (``""``).
+    """
+
+    decide: Callable | None = None
+    before_plan: Callable | None = None
+    after_plan: Callable | None = None
+    stop: Callable | None = None
+
+
+def run_episode(scenario, controller: Controller, execute_steps: int | None = None,
+                keep_plans: bool = False, protocol=None, hooks: EpisodeHooks | None = None,
+                lag: float = LAG) -> EpisodeResult:
+    """Run one closed-loop episode: plan, execute the first ``execute_steps`` commands, repeat.
+
+    ``execute_steps`` defaults to the controller's own (E = 2 for the learned policies).
+    Each decision is timed (``latency_ms``).  ``keep_plans`` stores every Plan.  ``hooks``
+    (``EpisodeHooks``) let collection, latency measurement and the book's recorders reuse
+    this loop instead of writing their own.
+    """
+    E_ = execute_steps or controller.execute_steps
+    h = hooks or EpisodeHooks()
+    decide = h.decide or controller.plan
+    sim = BatchSim([scenario], protocol=protocol, lag=lag)
+    controller.reset(scenario)
+    lat, traj, cmds, plans = [], [np.r_[0.0, sim.state[0]]], [], []
+    while not sim.done[0] and not (h.stop and h.stop()):
+        if h.before_plan and sim.steps[0] > 0:
+            h.before_plan(sim)
+        view = sim.view([0]).item(0)
+        t0 = time.perf_counter()
+        plan = decide(view)
+        ms = (time.perf_counter() - t0) * 1e3
+        lat.append(ms)
+        if keep_plans:
+            plans.append(plan)
+        if h.after_plan:
+            h.after_plan(sim, view, plan, ms)
+        for u in np.asarray(plan.chunk)[:E_]:
+            sim.step(u[None])
+            traj.append(np.r_[sim.t[0], sim.state[0]])
+            cmds.append(sim.u_prev[0].copy())
+            if sim.done[0]:
+                break
+    return sim.result(0, latency_ms=lat, trajectory=np.array(traj), commands=np.array(cmds), plans=plans)
+
+
+def run_batch(scenarios, controller: Controller, execute_steps: int | None = None,
+              progress=None, protocol=None) -> list[EpisodeResult]:
+    """Run many episodes in lockstep with one ``plan_batch`` call per planning instant.
+
+    The same arithmetic as ``run_episode`` (it is a batch of one there), so a deterministic
+    controller gives the same outcomes both ways.  ``progress`` is an optional callable
+    receiving the number of episodes that just finished.
+    """
+    E_ = execute_steps or controller.execute_steps
+    sim = BatchSim(scenarios, protocol=protocol)
+    controller.reset(None)
+    n = len(sim)
+    chunks = np.zeros((n, 0, 3))
+    k = 0
+    while not sim.done.all():
+        if k % E_ == 0:
+            idx = np.flatnonzero(sim.active)
+            chunks = np.zeros((n, E_, 3))
+            chunks[idx] = np.asarray(controller.plan_batch(sim.view(idx)))[:, :E_]
+        fin = sim.step(chunks[:, k % E_])
+        if progress is not None and len(fin):
+            progress(len(fin))
+        k += 1
+    return [sim.result(i) for i in range(n)]

@@ -1,0 +1,180 @@
+"""The ablations: what each part of PIER-Flow is worth, on the benchmark's scenarios.
+
+* ``steps``: Euler integration steps k in {1, 5, 10, 15, 20} of the flow ODE
+  ``dz/dtau = v_theta(z, tau, S_t)`` (Eq. 7 integrated with k steps instead of one); success,
+  collision and single-query latency (the paper's Fig. 5).
+* ``physics``: the physics-informed loss on and off, i.e. the policy trained with
+  ``L_flow + lambda_phys L_state`` (Eq. 9) against the action-only one trained with ``L_flow``
+  (Eq. 6) alone (the paper's Table IV).
+* ``candidates`` (beyond the paper): the number M in {1, 2, 4, 8} of parallel latent
+  candidates scored by the feasibility selector (Eq. 10).
+* ``selector`` (beyond the paper): the selector on, or off (always the noise-mean candidate).
+
+Every variant is the reference controller with one setting changed (M = 2, k = 1, E = 2,
+selector on); it runs the same scenarios in lockstep (``bench.evaluate``) and is timed by the
+single-query latency protocol (``pierflow.eval.latency``).  Identical variants are run once.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+from ..config import M as M_REF
+from ..config import quick_or
+from ..env import protocol as protocols
+from ..errors import PierflowError
+from . import bench
+from . import latency as lat
+from .stats import machine_info
+
+STEPS = (1, 5, 10, 15, 20)
+CANDIDATES = (1, 2, 4, 8)
+GROUPS = ("steps", "physics", "candidates", "selector")
+REFERENCE = {"M": M_REF, "k": 1, "use_selector": True}
+
+
+def variants(groups=GROUPS, steps=STEPS, candidates=CANDIDATES):
+    """``{group: [(label, controller name, kwargs, extra fields)]}`` of the chosen ablations."""
+    out = {}
+    if "steps" in groups:
+        out["steps"] = [(f"k = {k}", "pierflow", dict(REFERENCE, k=k), {"k": k}) for k in steps]
+    if "physics" in groups:
+        out["physics"] = [("Action-only RF", "pierflow-action-only", dict(REFERENCE), {"physics": False}),
+                          ("PIER-Flow (flow + physics)", "pierflow", dict(REFERENCE), {"physics": True})]
+    if "candidates" in groups:
+        out["candidates"] = [(f"M = {m}", "pierflow", dict(REFERENCE, M=m), {"M": m}) for m in candidates]
+    if "selector" in groups:
+        out["selector"] = [("selector off", "pierflow", dict(REFERENCE, use_selector=False), {"selector": False}),
+                           ("selector on", "pierflow", dict(REFERENCE), {"selector": True})]
+    return out
+
+
+def run(scenarios, source: dict, groups=GROUPS, steps=STEPS, candidates=CANDIDATES,
+        checkpoints: dict | None = None, latency_queries: int | None = None, batch_size: int | None = None,
+        threads: int | None = 1, progress: bool = True, log=print, protocol=None) -> dict:
+    """Run the ablations on ``scenarios``; returns the ``ablations.json`` document.
+
+    ``checkpoints`` maps ``"pierflow"`` / ``"pierflow-action-only"`` to checkpoint paths
+    (default: the reference ones in ``data/checkpoints``).  Episodes are scored under
+    ``protocol`` (default ``paper``).
+    """
+    proto = protocols.get(protocol)
+    scenarios = proto.apply(scenarios)
+    checkpoints = checkpoints or {}
+    latency_queries = quick_or(200, 30) if latency_queries is None else latency_queries
+    plan = variants(groups, steps, candidates)
+    doc = {"version": 1, "machine": machine_info(), "scenarios": dict(source),
+           "reference": dict(REFERENCE, E=2),
+           "protocol": {**proto.to_dict(), "latency": lat.protocol(latency_queries, lat.WARMUP_MIN, 0, 1),
+                        "evaluation": "lockstep (sim.run_batch), same scenarios for every variant"}}
+    cache: dict = {}
+    t_all = time.perf_counter()
+    for group, items in plan.items():
+        rows = []
+        for label, name, kwargs, extra in items:
+            kw = dict(kwargs)
+            if checkpoints.get(name):
+                kw["checkpoint"] = str(checkpoints[name])
+            key = json.dumps([name, kw], sort_keys=True)
+            if key not in cache:
+                eps, info = bench.evaluate(name, scenarios, controller_kwargs=kw, mode="lockstep",
+                                           batch_size=batch_size, progress=progress, threads=threads,
+                                           protocol=proto)
+                summary = bench.summarize(eps)
+                summary.update(info)
+                if latency_queries:
+                    before = lat.set_threads(None)
+                    ctrl = lat.load(name, **kw)
+                    block = lat.controller_block(ctrl, latency_queries, threads=1)
+                    lat.set_threads(before)
+                    summary["latency_ms"], summary["network_ms"] = block["latency_ms"], block["network_ms"]
+                    ck = getattr(ctrl, "checkpoint_config", None)
+                    if isinstance(ck, dict) and ck.get("sha256"):
+                        summary["weights_sha256"] = ck["sha256"][:12]
+                else:
+                    summary["latency_ms"] = summary["network_ms"] = None
+                summary["failures"] = [r for r in eps if r["outcome"] != "success"]
+                cache[key] = summary
+                if log:
+                    lm = summary["latency_ms"]
+                    lt = f"  latency mean {lm['mean']:.3f} ms" if lm else ""
+                    log(f"{group:>10} | {label:<28}: success {100 * summary['success_rate']:.2f} %  "
+                        f"collision {100 * summary['collision_rate']:.2f} %  timeout "
+                        f"{100 * summary['timeout_rate']:.2f} %{lt}  [{summary['wall_s']:.1f} s]")
+            rows.append(dict(label=label, controller=name, **extra,
+                             **{k: v for k, v in cache[key].items() if k != "failures"},
+                             failures=cache[key]["failures"]))
+        doc[group] = rows
+    doc["wall_s"] = round(time.perf_counter() - t_all, 2)
+    return doc
+
+
+def write_outputs(doc, out, md=None, figure=None, log=print) -> None:
+    """Write the ablations JSON, their markdown tables and figure."""
+    from ..viz import eval as viz_bench
+    bench.write_files(doc, out, "the ablations", md, viz_bench.ablation_markdown, figure,
+                      viz_bench.figure_ablations, log)
+
+
+def _ints(text: str) -> tuple[int, ...]:
+    try:
+        vals = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise PierflowError(f"expected comma-separated integers, got {text!r}") from None
+    if not vals or min(vals) < 1:
+        raise PierflowError(f"expected positive integers, got {text!r}")
+    return vals
+
+
+def add_cli(sub) -> None:
+    p = sub.add_parser("ablate", help="PIER-Flow ablations: steps k, physics loss, candidates M, selector",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--episodes", type=int, default=None, help="evaluation-family cases (default 2000; quick 50)")
+    p.add_argument("--seed", type=int, default=0, help="first evaluation-family index")
+    p.add_argument("--scenarios", help="a scenario JSON file instead of the family")
+    p.add_argument("--only", default=",".join(GROUPS), help=f"groups to run, from {','.join(GROUPS)}")
+    p.add_argument("--steps", default=",".join(map(str, STEPS)), help="Euler step counts k")
+    p.add_argument("--candidates", default=",".join(map(str, CANDIDATES)), help="candidate counts M")
+    p.add_argument("--checkpoint", action="append",
+                   help="pierflow=PATH and/or pierflow-action-only=PATH (default: data/checkpoints)")
+    p.add_argument("--latency-queries", type=int, default=None, help="timed decisions per variant (0 skips)")
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--threads", type=int, default=1, help="torch threads for the batched runs (0: default)")
+    p.add_argument("--out", default="results/ablations.json")
+    p.add_argument("--md", help="also write markdown tables here")
+    p.add_argument("--figure", help="also write the ablation figure here (.png)")
+    p.add_argument("--no-progress", action="store_true")
+    protocols.add_argument(p)
+    p.set_defaults(func=_cli)
+
+
+def _cli(args) -> int:
+    groups = [g.strip() for g in args.only.split(",") if g.strip()]
+    bad = [g for g in groups if g not in GROUPS]
+    if bad or not groups:
+        raise PierflowError(f"--only: unknown group(s) {bad}; choose from {', '.join(GROUPS)}")
+    if args.scenarios:
+        scen, source = bench.file_suite(args.scenarios)
+    else:
+        scen, source = bench.evaluation_suite(args.episodes or quick_or(2000, 50), args.seed)
+    ckpt = lat.parse_checkpoints(args.checkpoint, ["pierflow", "pierflow-action-only"])
+    doc = run(scen, source, groups=groups, steps=_ints(args.steps), candidates=_ints(args.candidates),
+              checkpoints={k: v["checkpoint"] for k, v in ckpt.items()},
+              latency_queries=args.latency_queries, batch_size=args.batch_size, threads=args.threads or None,
+              progress=not args.no_progress, protocol=args.protocol)
+    write_outputs(doc, args.out, args.md, args.figure)
+    return 0
+
+
+def merge(docs) -> dict:
+    """One ablation document from runs of different groups on the same scenarios (later wins)."""
+    if not docs:
+        raise PierflowError("ablate merge: nothing to merge")
+    if len({d["scenarios"].get("digest") for d in docs}) != 1:
+        raise PierflowError("ablate merge: the runs used different scenarios")
+    out = dict(docs[0])
+    for d in docs[1:]:
+        out.update({g: d[g] for g in GROUPS if g in d})
+    out["wall_s"] = round(sum(d.get("wall_s", 0.0) for d in docs), 2)
+    return out

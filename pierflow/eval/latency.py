@@ -1,0 +1,234 @@
+"""The latency protocol: how long one decision of a controller takes, single query.
+
+Paper, Sec. V (Table II, "Mean / P95 latency"): the time from an observation to the chosen
+action chunk.  Our protocol, the same for every controller:
+
+1. ``load_controller(name)`` (reference weights in ``data/`` unless a checkpoint is given);
+   the torch thread count is fixed (``threads``, default 1) and recorded.
+2. Closed-loop episodes of the *evaluation* family are driven by the controller itself,
+   exactly as ``sim.run_episode`` does (plan, execute ``execute_steps`` commands, replan), so
+   every timed query is a real state the controller meets, with its warm starts.
+3. Each ``controller.plan(view)`` is timed with ``time.perf_counter``.  The first ``warmup``
+   decisions (>= 20) are executed but not recorded (lazy initialisation, allocator, caches).
+4. For learned controllers the bare network call of the same decision,
+   ``controller.network_forward(view)``, is timed on the same view, interleaved with ``plan``
+   (alternating which goes first), giving ``network_ms``: the overhead of the selector and the
+   Python around the network is ``latency_ms - network_ms``.
+5. Until ``queries`` decisions are recorded; episodes continue through the family from
+   index ``seed``.
+
+Backends.  Every learned controller runs on one ``backend`` (``pierflow.policies.ort_backend``:
+float32 torch, float32 ONNX, int8 ONNX Runtime; default ``"auto"``), recorded in its block;
+``--backend NAME`` puts every learned controller of a run on the same one, so the ladder
+compares algorithms, not backends.
+
+The report is a ``{"mean", "p50", "p95", "max", "n"}`` block per controller
+(``stats.summarize_ms``), with the machine it ran on.  Numbers depend on the machine and its
+load: compare controllers measured side by side.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+from ..env import protocol as protocols
+from ..env.controller import Controller
+from ..env.scenarios import sample
+from ..env.sim import EpisodeHooks, run_episode
+from ..errors import PierflowError
+from ..io import atomic_write_json
+from ..policies.ort_backend import BACKENDS
+from ..registry import LEARNED, load_controller, parse_names
+from .stats import machine_info, summarize_ms
+
+WARMUP_MIN = 20
+
+
+def load(name: str, **kwargs) -> Controller:
+    """``load_controller`` with a one-line error when a controller's module or weights are missing."""
+    try:
+        return load_controller(name, **kwargs)
+    except ModuleNotFoundError as exc:
+        raise PierflowError(f"controller {name!r} is not available ({exc})") from None
+    except FileNotFoundError as exc:
+        raise PierflowError(f"controller {name!r}: {exc}") from None
+
+
+def set_threads(threads: int | None) -> int | None:
+    """Fix the torch intra-op thread count (``None`` leaves it); returns the count in force."""
+    try:
+        import torch
+    except ImportError:  # pragma: no cover
+        return None
+    if threads is not None:
+        torch.set_num_threads(int(threads))
+    return torch.get_num_threads()
+
+
+def measure(controller: Controller, queries: int = 300, warmup: int = WARMUP_MIN, seed: int = 0,
+            family: str = "eval", scenarios=None, network: bool | None = None,
+            max_episodes: int = 10_000, protocol=None) -> dict:
+    """Time ``queries`` single decisions of ``controller`` along its own closed-loop episodes.
+
+    Returns ``{"latency_ms": [...], "network_ms": [...] or None, "episodes": n,
+    "decisions": total}`` with the raw per-query milliseconds (warm-up excluded).
+    ``scenarios`` (a list) replaces the family when given (cycled through).  Episodes run
+    under ``protocol`` (default ``paper``), as in the benchmark.
+    """
+    if queries < 1:
+        raise PierflowError("latency: --queries must be at least 1")
+    warmup = max(int(warmup), WARMUP_MIN)
+    network = controller.learned if network is None else network
+    rec = {"lat": [], "net": [], "decisions": 0, "flip": False}
+    hooks = EpisodeHooks(decide=_timed_decision(controller, network, warmup, rec),
+                         stop=lambda: len(rec["lat"]) >= queries)
+    episode = 0
+    while len(rec["lat"]) < queries:
+        if episode >= max_episodes:
+            raise PierflowError(f"latency: only {len(rec['lat'])} of {queries} queries after {episode} episodes")
+        scen = scenarios[episode % len(scenarios)] if scenarios else sample(seed + episode, family)
+        episode += 1
+        run_episode(protocols.get(protocol).apply([scen])[0], controller, protocol=protocol, hooks=hooks)
+    return {"latency_ms": rec["lat"], "network_ms": rec["net"] if network else None, "episodes": episode,
+            "decisions": rec["decisions"]}
+
+
+def _timed_decision(controller: Controller, network: bool, warmup: int, rec: dict):
+    """``decide(view)``: ``controller.plan`` timed, interleaved with the bare network call
+    (alternating which goes first); the first ``warmup`` decisions are not recorded."""
+    perf = time.perf_counter
+
+    def decide(view):
+        t_net = 0.0
+        if network and rec["flip"]:
+            t0 = perf()
+            controller.network_forward(view)
+            t_net = perf() - t0
+        t0 = perf()
+        plan = controller.plan(view)
+        t_plan = perf() - t0
+        if network and not rec["flip"]:
+            t0 = perf()
+            controller.network_forward(view)
+            t_net = perf() - t0
+        rec["flip"] = not rec["flip"]
+        if rec["decisions"] >= warmup:
+            rec["lat"].append(t_plan * 1e3)
+            if network:
+                rec["net"].append(t_net * 1e3)
+        rec["decisions"] += 1
+        return plan
+    return decide
+
+
+def controller_block(controller: Controller, queries: int, warmup: int = WARMUP_MIN, seed: int = 0,
+                     threads: int | None = 1, protocol=None) -> dict:
+    """The per-controller block of ``latency.json`` (also used beside ``bench`` runs)."""
+    n_threads = set_threads(threads)
+    t0 = time.perf_counter()
+    raw = measure(controller, queries=queries, warmup=warmup, seed=seed, protocol=protocol)
+    block = {"latency_ms": summarize_ms(raw["latency_ms"]),
+             "network_ms": summarize_ms(raw["network_ms"]) if raw["network_ms"] is not None else None,
+             "threads": n_threads, "queries": len(raw["latency_ms"]), "warmup": max(warmup, WARMUP_MIN),
+             "episodes": raw["episodes"], "execute_steps": controller.execute_steps,
+             "wall_s": round(time.perf_counter() - t0, 3)}
+    if getattr(controller, "backend", None):
+        block["backend"] = controller.backend
+    return block
+
+
+def protocol(queries: int, warmup: int, seed: int, threads) -> dict:
+    return {"queries": queries, "warmup": max(warmup, WARMUP_MIN), "family": "eval", "seed": seed,
+            "threads": threads, "timer": "time.perf_counter",
+            "query": "controller.plan(view): one decision, single query, along closed-loop episodes "
+                     "driven by the controller itself",
+            "network": "controller.network_forward(view) on the same views, interleaved"}
+
+
+def run(names, queries: int = 300, warmup: int = WARMUP_MIN, seed: int = 0, threads: int | None = 1,
+        controller_kwargs: dict | None = None, log=print, protocol_name=None) -> dict:
+    """Measure several controllers; returns the ``latency.json`` document (DESIGN.md)."""
+    controller_kwargs = controller_kwargs or {}
+    proto = protocols.get(protocol_name)
+    doc = {"version": 1, "machine": machine_info(),
+           "protocol": {**proto.to_dict(), **protocol(queries, warmup, seed, threads)}, "controllers": {}}
+    for name in names:
+        ctrl = load(name, **controller_kwargs.get(name, {}))
+        block = controller_block(ctrl, queries, warmup, seed, threads, protocol=proto)
+        doc["controllers"][name] = block
+        if log:
+            lm, nm = block["latency_ms"], block["network_ms"]
+            extra = f"  network p50 {nm['p50']:.3f} ms" if nm else ""
+            backend = f", {block['backend']}" if block.get("backend") else ""
+            log(f"{name:>22}: mean {lm['mean']:.3f}  p50 {lm['p50']:.3f}  p95 {lm['p95']:.3f}  "
+                f"max {lm['max']:.3f} ms  ({block['queries']} queries, {block['threads']} threads{backend}){extra}")
+    doc["machine"]["torch_threads"] = set_threads(None)
+    return doc
+
+
+# ----------------------------------------------------------------------------------------
+# command line
+# ----------------------------------------------------------------------------------------
+def parse_checkpoints(items, names) -> dict:
+    """``--checkpoint PATH`` (one controller) or ``--checkpoint NAME=PATH`` (repeatable)."""
+    out: dict = {}
+    for item in items or []:
+        if "=" in item and item.split("=", 1)[0] in names:
+            name, path = item.split("=", 1)
+        elif len(names) == 1:
+            name, path = names[0], item
+        else:
+            raise PierflowError(f"--checkpoint {item!r}: with several controllers write NAME=PATH")
+        out.setdefault(name, {})["checkpoint"] = path
+    return out
+
+
+def with_backend(controller_kwargs: dict, names, backend: str | None) -> dict:
+    """``controller_kwargs`` with ``backend=`` added for the learned controllers of ``names``.
+
+    ``backend=None`` leaves every controller on its own default (``"auto"``); the others
+    (MPC, CBF, ...) never receive the keyword.  An explicit ``backend`` keyword wins.
+    """
+    out = {name: dict(kw) for name, kw in (controller_kwargs or {}).items()}
+    if backend is None:
+        return out
+    if backend not in BACKENDS:
+        raise PierflowError(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    for name in names:
+        if name in LEARNED:
+            out.setdefault(name, {}).setdefault("backend", backend)
+    return out
+
+
+def add_backend_argument(p) -> None:
+    """``--backend {auto,torch,onnx,onnx-int8}`` for every learned controller of a run."""
+    p.add_argument("--backend", choices=BACKENDS, default=None,
+                   help="backend of every learned controller (torch: float32 torch; onnx: float32 ONNX Runtime; "
+                        "onnx-int8: int8 ONNX Runtime; auto: onnx-int8 when onnxruntime is installed); "
+                        "unset (None): each controller keeps its own default, auto")
+
+
+def add_cli(sub) -> None:
+    p = sub.add_parser("latency", help="single-query decision latency of controllers",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--controllers", required=True, help="comma-separated names, e.g. pierflow,mpc")
+    p.add_argument("--queries", type=int, default=300, help="timed decisions per controller")
+    p.add_argument("--warmup", type=int, default=WARMUP_MIN, help=f"untimed decisions first (>= {WARMUP_MIN})")
+    p.add_argument("--seed", type=int, default=0, help="first evaluation-family index")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (0: leave torch's default)")
+    p.add_argument("--checkpoint", action="append", help="PATH or NAME=PATH (repeatable)")
+    add_backend_argument(p)
+    p.add_argument("--out", required=True)
+    protocols.add_argument(p)
+    p.set_defaults(func=_cli)
+
+
+def _cli(args) -> int:
+    names = parse_names(args.controllers)   # refuses unknown names (a PierflowError)
+    threads = args.threads or None
+    kwargs = with_backend(parse_checkpoints(args.checkpoint, names), names, args.backend)
+    doc = run(names, queries=args.queries, warmup=args.warmup, seed=args.seed, threads=threads,
+              controller_kwargs=kwargs, protocol_name=args.protocol)
+    atomic_write_json(args.out, doc)
+    print(f"wrote latency of {len(names)} controller(s) to {args.out}")
+    return 0

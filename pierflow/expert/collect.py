@@ -1,0 +1,479 @@
+"""Expert data collection (Sec. III-A, V-A): the MPC expert drives randomized training episodes.
+
+Protocol
+    * Attempt ``a`` (0, 1, 2, ...) runs the training-family scenario with index
+      ``scenario_index(seed, shard, a)`` (``scenarios.sample(index, "train")``).
+    * At every control step the MPC replans (``execute_steps = 1``); the sample is the
+      observation S_t (Eq. 3), the expert chunk A^expert (H x 3, unscaled) and the robot state.
+      The first command is executed by the lagged chassis of ``pierflow.env.sim``.
+    * Occasional safe state perturbations: with probability ``P_PERTURB`` per step the robot's
+      position and body velocity are kicked (Gaussian, ``SIGMA_POS`` m, ``SIGMA_VEL`` m/s).  A
+      kick that would put the robot inside an inflated obstacle disc
+      (``R_rob + R_obs + d_safe``) is rejected (not applied).  The random numbers of an episode
+      come from its own generator seeded by the scenario seed, so an episode is the same
+      whichever worker runs it, and in whatever order.
+    * Only successful episodes without any solver fallback are kept (collisions, timeouts and
+      fallbacks are counted in ``meta["rejected"]``), until ``rollouts`` episodes are kept:
+      the kept set is always the first ``rollouts`` successes in attempt order, so the arrays
+      are identical for any number of workers.
+
+Resuming and atomic files
+    Attempts run in chunks of ``CHUNK`` episodes; each finished chunk is written atomically to
+    ``OUT.parts/chunk_NNNNNNN.npz``.  A rerun of the same command skips finished chunks.  The
+    final file is written atomically, then the parts folder is removed.
+
+Sharding
+    ``--shard i/n`` collects ``rollouts`` split over n shards (shard i keeps its share), from a
+    disjoint block of scenario indices; ``python -m pierflow merge`` joins the shard files.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..config import D_SAFE, DT, R_ROB, TAU_V, V_MAX, H, K
+from ..env import protocol as protocols
+from ..env import scenarios
+from ..env.sim import EpisodeHooks, run_episode
+from ..errors import PierflowError
+from . import dataset as dsmod
+
+CHUNK = 10                 # attempts per part file
+P_PERTURB = 0.02           # probability of a perturbation attempt per control step
+SIGMA_POS = 0.05           # [m]
+SIGMA_VEL = 0.2            # [m/s]
+SEED_STRIDE = 200_000      # scenario indices per --seed value (and per collection)
+_PERTURB_TAG = 0x5EED
+
+
+class CollectError(PierflowError, ValueError):
+    """Bad collection arguments or a parts folder that belongs to another collection."""
+
+
+def scenario_index(seed: int, shard: tuple[int, int], attempt: int) -> int:
+    """Training-family index of attempt ``attempt`` of shard ``shard = (i, n)`` under ``seed``."""
+    i, n = shard
+    span = SEED_STRIDE // n
+    if attempt >= span:
+        raise CollectError(f"shard {i}/{n} needs more than {span} attempts")
+    return seed * SEED_STRIDE + i * span + attempt
+
+
+# ----------------------------------------------------------------------------------------
+# one episode
+# ----------------------------------------------------------------------------------------
+def perturb(state, obstacles, rng) -> tuple[np.ndarray, bool]:
+    """A safe random kick of the robot state; returns ``(new_state, applied)``.
+
+    The kick is rejected (state unchanged) when the new position lies inside an inflated
+    obstacle disc ``R_rob + R_obs + d_safe``.
+    """
+    new = np.array(state, dtype=float)
+    new[0:2] += rng.normal(0.0, SIGMA_POS, size=2)
+    new[3:5] = np.clip(new[3:5] + rng.normal(0.0, SIGMA_VEL, size=2), -V_MAX, V_MAX)
+    if len(obstacles):
+        d = np.linalg.norm(obstacles[:, :2] - new[:2], axis=1)
+        if np.any(d < R_ROB + obstacles[:, 4] + D_SAFE):
+            return np.array(state, dtype=float), False
+    return new, True
+
+
+def run_expert_episode(scenario, controller, perturb_prob: float = P_PERTURB, protocol=None):
+    """Drive one episode with the expert; return ``(samples dict, outcome, stats dict)``.
+
+    ``samples`` holds ``obs (T, 24)``, ``actions (T, H, 3)``, ``state (T, 6)``.
+    ``outcome`` is the simulator's (``success`` / ``collision`` / ``timeout``), or ``fallback``
+    when the solver failed at some step (such labels are not optimal; the episode is dropped).
+    The loop is ``sim.run_episode``'s, with a perturbation before each plan and a recorder after.
+    """
+    rng = np.random.default_rng([_PERTURB_TAG, int(scenario.seed or 0)])
+    rec = {"obs": [], "actions": [], "state": [], "solve_ms": [], "kicks": [0, 0], "fallback": False}
+
+    def kick(sim):
+        if perturb_prob > 0 and rng.random() < perturb_prob:
+            new, ok = perturb(sim.state[0], sim.obstacles[0][sim.mask[0]], rng)
+            rec["kicks"][0 if ok else 1] += 1
+            sim.state[0] = new
+
+    def record(sim, view, plan, ms):
+        rec["fallback"] |= bool(plan.info.get("fallback"))
+        rec["solve_ms"].append(plan.info.get("solve_ms", np.nan))
+        rec["obs"].append(view.obs)
+        rec["actions"].append(plan.chunk)
+        rec["state"].append(sim.state[0].copy())
+
+    res = run_episode(scenario, controller, execute_steps=1, protocol=protocol,
+                      hooks=EpisodeHooks(before_plan=kick, after_plan=record))
+    outcome = "fallback" if rec["fallback"] and res.outcome == "success" else res.outcome
+    samples = {"obs": np.asarray(rec["obs"], np.float32), "actions": np.asarray(rec["actions"], np.float32),
+               "state": np.asarray(rec["state"], np.float32)}
+    stats = {"steps": len(rec["obs"]), "kicks": rec["kicks"][0], "kicks_rejected": rec["kicks"][1],
+             "solve_ms_sum": float(np.nansum(rec["solve_ms"])), "solve_ms_max": float(np.nanmax(rec["solve_ms"])),
+             "time_s": float(res.time_s)}
+    return samples, outcome, stats
+
+
+# ----------------------------------------------------------------------------------------
+# chunks (the unit of parallel work and of resuming)
+# ----------------------------------------------------------------------------------------
+_WORKER = {}
+
+
+def _controller(solver: str):
+    if solver not in _WORKER:
+        from .mpc import make_controller
+        _WORKER[solver] = make_controller(solver=solver)
+    return _WORKER[solver]
+
+
+def _init_worker():
+    try:
+        import torch
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover
+        pass
+
+
+def collect_chunk(job: dict) -> dict:
+    """Run the attempts of one chunk; write its part file atomically; return its summary."""
+    ctl = _controller(job["solver"])
+    eps, outcomes, seeds, steps, solve_ms, kicks = [], [], [], [], 0.0, [0, 0]
+    for a in range(job["a0"], job["a1"]):
+        idx = scenario_index(job["seed"], tuple(job["shard"]), a)
+        sc = scenarios.sample(idx, "train", protocol=job["protocol"])
+        samples, outcome, st = run_expert_episode(sc, ctl, job["perturb_prob"], job["protocol"])
+        outcomes.append(outcome)
+        seeds.append(int(sc.seed))
+        steps.append(st["steps"])
+        solve_ms += st["solve_ms_sum"]
+        kicks[0] += st["kicks"]
+        kicks[1] += st["kicks_rejected"]
+        if outcome == "success":
+            eps.append((samples, int(sc.seed)))
+    T = [len(s["obs"]) for s, _ in eps]
+    arrays = {
+        "obs": np.concatenate([s["obs"] for s, _ in eps]) if eps else np.zeros((0, 24), np.float32),
+        "actions": np.concatenate([s["actions"] for s, _ in eps]) if eps else np.zeros((0, H, 3), np.float32),
+        "state": np.concatenate([s["state"] for s, _ in eps]) if eps else np.zeros((0, 6), np.float32),
+        "episode_ends": np.cumsum(T).astype(np.int64),
+        "episode_seed": np.array([sd for _, sd in eps], np.int64),
+    }
+    meta = {"chunk": job["chunk"], "attempts": [job["a0"], job["a1"]], "outcomes": outcomes,
+            "attempt_seeds": seeds, "steps": int(sum(steps)), "solve_ms_sum": solve_ms,
+            "kicks": kicks[0], "kicks_rejected": kicks[1]}
+    dsmod.save(job["path"], meta=meta, **arrays)
+    return {"chunk": job["chunk"], "kept": len(eps), "outcomes": outcomes, "steps": int(sum(steps))}
+
+
+def _part_path(parts: Path, c: int) -> Path:
+    return parts / f"chunk_{c:07d}.npz"
+
+
+def _read_part(path: Path) -> dict:
+    ds = dsmod.load(path)
+    return {"chunk": ds.meta["chunk"], "kept": ds.n_episodes, "outcomes": ds.meta["outcomes"],
+            "steps": ds.meta.get("steps", 0)}
+
+
+def _shard_target(rollouts: int, shard: tuple[int, int]) -> int:
+    i, n = shard
+    return rollouts // n + (1 if i < rollouts % n else 0)
+
+
+def parse_shard(text: str | None) -> tuple[int, int]:
+    if text in (None, ""):
+        return (0, 1)
+    try:
+        i, n = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise CollectError(f"--shard must look like i/n (e.g. 0/4), got {text!r}") from None
+    if not (n >= 1 and 0 <= i < n):
+        raise CollectError(f"--shard {text}: need 0 <= i < n")
+    return (i, n)
+
+
+@dataclass
+class Job:
+    """One collection: what every chunk of it shares (and what its parts folder is fingerprinted by)."""
+
+    seed: int
+    shard: tuple
+    solver: str
+    perturb_prob: float
+    chunk: int
+    protocol: object
+    parts: Path
+
+    def fingerprint(self) -> dict:
+        return {"format": "pierflow-collect-parts", "version": 1, "seed": self.seed, "shard": list(self.shard),
+                "solver": self.solver, "perturb_prob": self.perturb_prob, "chunk": self.chunk,
+                "constants": _constants(), "expert": _expert_meta(self.solver),
+                "protocol": self.protocol.to_dict()}
+
+    def chunk_job(self, c: int) -> dict:
+        return {"chunk": c, "a0": c * self.chunk, "a1": (c + 1) * self.chunk, "seed": self.seed,
+                "shard": list(self.shard), "solver": self.solver, "perturb_prob": self.perturb_prob,
+                "path": str(_part_path(self.parts, c)), "protocol": self.protocol.name}
+
+
+def _check_args(rollouts: int, workers: int, chunk: int, seed: int) -> None:
+    if rollouts < 1:
+        raise CollectError(f"--rollouts must be at least 1, got {rollouts}")
+    if workers < 1:
+        raise CollectError(f"--workers must be at least 1, got {workers}")
+    if chunk < 1:
+        raise CollectError(f"--chunk must be at least 1, got {chunk}")
+    if not 0 <= seed < scenarios.SEED_SPAN // SEED_STRIDE:
+        raise CollectError(f"--seed must be in 0..{scenarios.SEED_SPAN // SEED_STRIDE - 1}, got {seed}")
+
+
+def _open_parts(job: Job) -> dict[int, dict]:
+    """Create or reopen the parts folder (refusing another collection's); the finished chunks."""
+    from ..io import atomic_write_json
+    job.parts.mkdir(parents=True, exist_ok=True)
+    fp_path = job.parts / "collection.json"
+    if fp_path.exists():
+        try:
+            old = json.loads(fp_path.read_text())
+        except ValueError:
+            old = None
+        if old != job.fingerprint():
+            raise CollectError(f"{job.parts} holds parts of a different collection (seed, shard, solver, "
+                               "chunk size, expert weights, protocol or constants differ); delete it or "
+                               "choose another --out")
+    else:
+        atomic_write_json(fp_path, job.fingerprint())
+    done: dict[int, dict] = {}
+    for f in sorted(job.parts.glob("chunk_*.npz")):
+        try:
+            info = _read_part(f)
+            done[int(info["chunk"])] = info
+        except (dsmod.DatasetError, KeyError, ValueError):
+            f.unlink()                      # a part that cannot be read is simply redone
+    return done
+
+
+class _Book:
+    """The finished chunks, the kept prefix, the progress report and the ``max_chunks`` stop."""
+
+    def __init__(self, done: dict, target: int, chunk: int, max_chunks, bar):
+        self.done, self.target, self.chunk, self.max_chunks, self.bar = done, target, chunk, max_chunks, bar
+        self.ran, self.stop = 0, False
+
+    def prefix_kept(self) -> tuple[int, int]:
+        total, c = 0, 0
+        while c in self.done:
+            total += self.done[c]["kept"]
+            c += 1
+        return total, c
+
+    def want_more(self, pending) -> bool:
+        """Expected successes (finished chunks, plus pending ones at the yield seen so far)
+        still fall short of the target."""
+        kept, gap = self.prefix_kept()
+        ahead = sum(d["kept"] for c, d in self.done.items() if c > gap)
+        rate = sum(d["kept"] for d in self.done.values()) / (len(self.done) * self.chunk) if self.done else 0.9
+        return kept + ahead + len(pending) * self.chunk * max(rate, 0.5) < self.target
+
+    def finished(self, c: int, info: dict) -> None:
+        self.done[c] = info
+        self.ran += 1
+        if self.bar is not None:
+            self.bar.n = min(self.target, self.prefix_kept()[0])
+            self.bar.refresh()
+        if self.max_chunks is not None and self.ran >= self.max_chunks:
+            self.stop = True
+
+    def reached(self) -> bool:
+        return self.prefix_kept()[0] >= self.target
+
+
+def _run_serial(job: Job, book: _Book) -> None:
+    next_c = 0
+    while not book.reached() and not book.stop:
+        while next_c in book.done:
+            next_c += 1
+        book.finished(next_c, collect_chunk(job.chunk_job(next_c)))
+
+
+def _run_parallel(job: Job, book: _Book, workers: int) -> None:
+    next_c = 0
+    with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker) as pool:
+        pending = {}
+        while not book.reached() and not book.stop:
+            while len(pending) < 2 * workers and (book.want_more(pending) or not pending):
+                while next_c in book.done or next_c in pending.values():
+                    next_c += 1
+                if book.max_chunks is not None and book.ran + len(pending) >= book.max_chunks:
+                    break
+                pending[pool.submit(collect_chunk, job.chunk_job(next_c))] = next_c
+                next_c += 1
+            if not pending:
+                break
+            fut = next(iter(_wait_first(pending)))
+            book.finished(pending.pop(fut), fut.result())
+        for fut in list(pending):
+            fut.cancel()
+
+
+def _join(job: Job, n_chunks: int, target: int):
+    """The first ``target`` kept episodes of the chunk prefix, and the counts of their attempts."""
+    pieces, counts = [], {}
+    tally = {"attempts": 0, "steps": 0, "solve_ms_sum": 0.0, "kicks": 0, "kicks_rejected": 0}
+    need = target
+    for c in range(n_chunks):
+        part = dsmod.load(_part_path(job.parts, c))
+        outs = part.meta["outcomes"]
+        k_here = min(need, part.n_episodes)
+        if k_here < part.n_episodes:    # attempts up to (and including) the last kept success
+            last = [i for i, o in enumerate(outs) if o == "success"][k_here - 1] if k_here else -1
+            outs = outs[:last + 1]
+            part = _first_episodes(part, k_here)
+        tally["attempts"] += len(outs)
+        for o in outs:
+            if o != "success":
+                counts[o] = counts.get(o, 0) + 1
+        for key in ("steps", "solve_ms_sum", "kicks", "kicks_rejected"):
+            tally[key] += part.meta.get(key, 0)
+        pieces.append(part)
+        need -= k_here
+        if need == 0:
+            break
+    return pieces, counts, tally
+
+
+def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), solver: str = "fatrop",
+            perturb_prob: float = P_PERTURB, chunk: int = CHUNK, progress: bool = True,
+            keep_parts: bool = False, max_chunks: int | None = None, command: str | None = None,
+            protocol=None):
+    """Collect ``rollouts`` kept expert episodes into ``out`` (see the module docstring).
+
+    Episodes run under ``protocol`` (default ``paper``): only those that reach the goal within
+    its time limit without a collision are kept, and ``meta["protocol"]`` records it.
+    ``max_chunks`` stops after that many chunks have been *run in this call* (used to test
+    resuming); the function then returns ``None`` and leaves the parts folder in place.
+    Returns the written ``Dataset`` otherwise.
+    """
+    from ..progress import bar as progress_bar
+    _check_args(rollouts, workers, chunk, seed)
+    shard = tuple(shard)
+    target = _shard_target(rollouts, shard)
+    out = Path(out)
+    job = Job(seed, shard, solver, perturb_prob, chunk, protocols.get(protocol),
+              out.with_name(out.name + ".parts"))
+    t0 = time.perf_counter()
+    done = _open_parts(job)
+    resumed = len(done)
+    bar = progress_bar(target, f"collect {out.name}", "rollout", enabled=progress)
+    book = _Book(done, target, chunk, max_chunks, bar)
+    if bar is not None:
+        bar.update(min(target, book.prefix_kept()[0]))
+    try:
+        (_run_serial(job, book) if workers == 1 else _run_parallel(job, book, workers))
+    finally:
+        if bar is not None:
+            bar.close()
+    if not book.reached():
+        return None
+    pieces, counts, tally = _join(job, book.prefix_kept()[1], target)
+    meta = {"kind": "expert", "family": "train", "seed": seed, "shard": list(shard),
+            "rollouts_requested": rollouts, "kept": target, "attempts": tally["attempts"], "rejected": counts,
+            "solver": solver, "expert": _expert_meta(solver), "perturb": {
+                "prob": perturb_prob, "sigma_pos": SIGMA_POS, "sigma_vel": SIGMA_VEL,
+                "applied": tally["kicks"], "rejected_unsafe": tally["kicks_rejected"]},
+            "constants": _constants(), "protocol": job.protocol.to_dict(), "workers": workers,
+            "wall_s": round(time.perf_counter() - t0, 2), "resumed_chunks": resumed,
+            "command": command or "pierflow.expert.collect.collect",
+            "scenario_index": f"{seed} * {SEED_STRIDE} + shard_i * ({SEED_STRIDE} // shard_n) + attempt"}
+    full = dsmod.concatenate(pieces, meta=meta)
+    dsmod.save(out, full)
+    if not keep_parts:
+        shutil.rmtree(job.parts, ignore_errors=True)
+    return full
+
+
+def _wait_first(pending):
+    from concurrent.futures import FIRST_COMPLETED, wait
+    done, _ = wait(list(pending), return_when=FIRST_COMPLETED)
+    return done
+
+
+def _first_episodes(ds, k: int):
+    end = int(ds.episode_ends[k - 1]) if k else 0
+    return dsmod.make(ds.obs[:end], ds.actions[:end], ds.state[:end], ds.episode_ends[:k],
+                      ds.episode_seed[:k], meta=ds.meta)
+
+
+def _constants() -> dict:
+    return {"DT": DT, "H": H, "K": K, "V_MAX": V_MAX, "R_ROB": R_ROB, "D_SAFE": D_SAFE, "TAU_V": TAU_V}
+
+
+def _expert_meta(solver: str) -> dict:
+    from .mpc import WEIGHTS
+    return {"controller": "mpc", "solver": solver, "weights": WEIGHTS, "execute_steps": 1}
+
+
+def merge(paths, out, command: str | None = None):
+    """Join shard files (in the order given) into one dataset; counts in ``meta`` are summed."""
+    if not paths:
+        raise CollectError("merge: give at least one shard file")
+    parts = [dsmod.load(p) for p in paths]
+    counts, kept, att = {}, 0, 0
+    for p in parts:
+        for k, v in p.meta.get("rejected", {}).items():
+            counts[k] = counts.get(k, 0) + v
+        kept += p.n_episodes
+        att += p.meta.get("attempts", p.n_episodes)
+    meta = dict(parts[0].meta)
+    meta.update({"kept": kept, "attempts": att, "rejected": counts, "merged_from": [str(p) for p in paths],
+                 "shard": None, "command": command or "pierflow.expert.collect.merge"})
+    full = dsmod.concatenate(parts, meta=meta)
+    dsmod.save(out, full)
+    return full
+
+
+# ----------------------------------------------------------------------------------------
+# command line
+# ----------------------------------------------------------------------------------------
+def add_cli(sub) -> None:
+    p = sub.add_parser("collect", help="collect MPC expert demonstrations into a dataset (.npz)")
+    p.add_argument("--rollouts", type=int, default=2000, help="successful episodes to keep (paper: 2000)")
+    p.add_argument("--workers", type=int, default=1, help="parallel processes, one solver each")
+    p.add_argument("--seed", type=int, default=0, help="selects a block of training-family scenarios")
+    p.add_argument("--shard", default=None, help="i/n: collect the i-th of n disjoint slices")
+    p.add_argument("--solver", choices=("fatrop", "ipopt"), default="fatrop")
+    p.add_argument("--perturb", type=float, default=P_PERTURB, help="perturbation probability per step")
+    p.add_argument("--chunk", type=int, default=CHUNK, help="attempts per resumable part file")
+    p.add_argument("--keep-parts", action="store_true", help="keep OUT.parts/ after joining")
+    p.add_argument("--no-progress", action="store_true")
+    protocols.add_argument(p)
+    p.add_argument("--out", default=str(dsmod.DEFAULT_FULL))
+    p.set_defaults(func=_cli_collect)
+    m = sub.add_parser("merge", help="join dataset shards written by `collect --shard i/n`")
+    m.add_argument("shards", nargs="+")
+    m.add_argument("--out", required=True)
+    m.set_defaults(func=_cli_merge)
+
+
+def _cli_collect(args) -> int:
+    cmd = "python -m pierflow " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0] else None
+    t0 = time.perf_counter()
+    ds = collect(args.rollouts, args.out, workers=args.workers, seed=args.seed, shard=parse_shard(args.shard),
+                 solver=args.solver, perturb_prob=args.perturb, chunk=args.chunk, progress=not args.no_progress,
+                 keep_parts=args.keep_parts, command=cmd, protocol=args.protocol)
+    print(f"wrote {args.out}: {ds.summary()}; {ds.meta['attempts']} attempts in "
+          f"{time.perf_counter() - t0:.1f} s with {args.workers} worker(s)")
+    return 0
+
+
+def _cli_merge(args) -> int:
+    ds = merge(args.shards, args.out, command="python -m pierflow " + " ".join(sys.argv[1:]))
+    print(f"wrote {args.out}: {ds.summary()}")
+    return 0

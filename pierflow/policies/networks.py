@@ -1,0 +1,230 @@
+"""The shared network backbone, the observation normaliser, and checkpoint files.
+
+All learned policies of the book use the same backbone (Sec. III-B): an MLP with three
+1024-unit hidden layers and SiLU activations.  What differs is the input:
+
+* PIER-Flow velocity field  ``v_theta(z_tau, tau, S_t)``:  ``[z (60), phi(tau) (64), S_t (24)]``
+* DDPM / DDIM noise model    ``eps_theta(x_t, t, S_t)``:    ``[x (60), phi(t) (64), S_t (24)]``
+* BC-MLP regressor           ``A(S_t)``:                    ``[S_t (24)]``
+
+``phi`` is a 64-d Gaussian Fourier projection (32 fixed random frequencies, sin and cos).
+The observation normaliser (mean / std of S_t over the training split) is a buffer of the
+module, so it is saved with the weights.
+
+Checkpoints are two files: ``NAME.safetensors`` (weights, no pickle) and ``NAME.json``
+(format version, model kind, architecture, constants, normalisation source, dataset hash,
+training summary, and the SHA-256 of the weights file, checked on load).
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib
+import math
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from ..config import CHUNK_DIM, FOURIER_DIM, HIDDEN, N_HIDDEN_LAYERS, OBS_DIM
+from ..errors import PierflowError
+from ..io import atomic_path, atomic_write_json, read_json
+
+CHECKPOINT_VERSION = 1
+
+# model kind -> class implementing PolicyModel (see below)
+MODEL_KINDS = {
+    "pierflow": "pierflow.policies.flow:FlowPolicy",
+    "pierflow-action-only": "pierflow.policies.flow:FlowPolicy",
+    "bc": "pierflow.policies.bc:BCPolicy",
+    "ddpm": "pierflow.policies.diffusion:DiffusionPolicy",
+}
+
+
+class CheckpointError(PierflowError):
+    """A checkpoint that is missing, truncated, corrupted or does not fit the model."""
+
+
+class GaussianFourierProjection(nn.Module):
+    """``phi(tau) = [sin(2 pi w tau), cos(2 pi w tau)]`` with fixed ``w ~ N(0, scale^2)``."""
+
+    def __init__(self, dim: int = FOURIER_DIM, scale: float = 1.0, seed: int = 0):
+        super().__init__()
+        g = torch.Generator().manual_seed(seed)
+        self.register_buffer("w", torch.randn(dim // 2, generator=g) * scale)
+
+    def forward(self, tau: torch.Tensor) -> torch.Tensor:
+        ang = 2 * math.pi * tau.reshape(-1, 1) * self.w
+        return torch.cat([torch.sin(ang), torch.cos(ang)], dim=-1)
+
+
+class Normalizer(nn.Module):
+    """``(S - mean) / std`` with the statistics stored as buffers (saved with the weights)."""
+
+    def __init__(self, dim: int = OBS_DIM):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("std", torch.ones(dim))
+
+    @torch.no_grad()
+    def fit(self, x) -> "Normalizer":
+        x = torch.as_tensor(x, dtype=torch.float32)
+        self.mean.copy_(x.mean(0))
+        self.std.copy_(x.std(0).clamp_min(1e-3))
+        return self
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.mean) / self.std
+
+
+class ConditionalMLP(nn.Module):
+    """The backbone: ``[x (x_dim), phi(tau) (64 if timed), normalised S_t (24)] -> out_dim``.
+
+    ``x_dim = 0`` and ``timed = False`` give the BC regressor.  With the defaults
+    (``x_dim = 60``, timed) it has 2,313,276 parameters, the paper's "about 2.32 M".
+    """
+
+    def __init__(self, x_dim: int = CHUNK_DIM, timed: bool = True, obs_dim: int = OBS_DIM,
+                 out_dim: int = CHUNK_DIM, hidden: int = HIDDEN, layers: int = N_HIDDEN_LAYERS,
+                 fourier_dim: int = FOURIER_DIM, fourier_scale: float = 1.0):
+        super().__init__()
+        self.arch = dict(x_dim=x_dim, timed=timed, obs_dim=obs_dim, out_dim=out_dim, hidden=hidden,
+                         layers=layers, fourier_dim=fourier_dim, fourier_scale=fourier_scale)
+        self.normalizer = Normalizer(obs_dim)
+        self.embed = GaussianFourierProjection(fourier_dim, fourier_scale) if timed else None
+        dims = [x_dim + (fourier_dim if timed else 0) + obs_dim] + [hidden] * layers
+        mods: list[nn.Module] = []
+        for a, b in zip(dims[:-1], dims[1:]):
+            mods += [nn.Linear(a, b), nn.SiLU()]
+        mods.append(nn.Linear(dims[-1], out_dim))
+        self.mlp = nn.Sequential(*mods)
+
+    def forward(self, obs: torch.Tensor, x: torch.Tensor | None = None,
+                tau: torch.Tensor | None = None) -> torch.Tensor:
+        parts = []
+        if self.arch["x_dim"]:
+            parts.append(x)
+        if self.embed is not None:
+            tau = torch.as_tensor(tau, dtype=obs.dtype, device=obs.device)
+            parts.append(self.embed(tau.expand(obs.shape[0]) if tau.dim() == 0 else tau))
+        parts.append(self.normalizer(obs))
+        return self.mlp(torch.cat(parts, dim=-1))
+
+
+def input_weight_norm(net: "ConditionalMLP", features: slice) -> float:
+    """Frobenius norm of the first layer's weights on some of the S_t inputs (e.g. the obstacles).
+
+    The input is ``[x (x_dim), phi (fourier_dim, if timed), S_t (obs_dim)]``; S_t enters normalised,
+    so the norm says how strongly the first layer listens to those features (chapter 07).
+    """
+    first = next(m for m in net.mlp if isinstance(m, nn.Linear))
+    offset = net.arch["x_dim"] + (net.arch["fourier_dim"] if net.arch["timed"] else 0)
+    cols = range(offset + features.start, offset + features.stop)
+    return float(first.weight.detach()[:, list(cols)].norm())
+
+
+def count_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+class PolicyModel(nn.Module):
+    """What every learned policy implements (after Diffusion Policy's interface).
+
+    ``compute_loss(obs, actions)`` takes raw S_t ``(B, 24)`` and unscaled expert chunks
+    ``(B, H, 3)`` and returns ``(loss, {term: float})``; ``sample(obs, ...)`` returns unscaled
+    chunks ``(B, H, 3)``; ``config()`` is what rebuilds the model: ``{"kind": ..., **kwargs}``.
+    """
+
+    kind = "policy"
+
+    def compute_loss(self, obs, actions):
+        raise NotImplementedError
+
+    def sample(self, obs, **kwargs):
+        raise NotImplementedError
+
+    def config(self) -> dict:
+        raise NotImplementedError
+
+
+def build_model(kind: str, **kwargs) -> PolicyModel:
+    """A fresh model of ``kind`` (see ``MODEL_KINDS``)."""
+    if kind not in MODEL_KINDS:
+        raise PierflowError(f"unknown model {kind!r}; choose from {', '.join(MODEL_KINDS)}")
+    module, attr = MODEL_KINDS[kind].split(":")
+    cls = getattr(importlib.import_module(module), attr)
+    return cls(kind=kind, **kwargs) if kind.startswith("pierflow") else cls(**kwargs)
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def checkpoint_paths(path) -> tuple[Path, Path]:
+    """``(weights.safetensors, config.json)`` for a checkpoint named with either suffix or none."""
+    path = Path(path)
+    stem = path.with_suffix("") if path.suffix in (".safetensors", ".json") else path
+    return stem.with_suffix(".safetensors"), stem.with_suffix(".json")
+
+
+def save_checkpoint(path, model: PolicyModel, extra: dict | None = None) -> Path:
+    """Write ``model`` as safetensors + JSON config, both atomically; returns the weights path."""
+    from safetensors.torch import save_file
+
+    wpath, cpath = checkpoint_paths(path)
+    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    with atomic_path(wpath) as tmp:
+        save_file(state, str(tmp), metadata={"format_version": str(CHECKPOINT_VERSION)})
+        digest = _sha256(tmp)
+    cfg = {"format_version": CHECKPOINT_VERSION, "model": model.config(), "weights": wpath.name,
+           "sha256": digest, "n_parameters": count_parameters(model)}
+    cfg.update(extra or {})
+    atomic_write_json(cpath, cfg)
+    return wpath
+
+
+def read_checkpoint_config(path) -> dict:
+    wpath, cpath = checkpoint_paths(path)
+    if not cpath.exists():
+        raise CheckpointError(f"checkpoint {cpath}: config file missing")
+    cfg = read_json(cpath, "checkpoint config", CheckpointError)
+    if cfg.get("format_version") != CHECKPOINT_VERSION:
+        raise CheckpointError(f"checkpoint {cpath}: format version {cfg.get('format_version')!r}, "
+                              f"this pierflow reads {CHECKPOINT_VERSION}")
+    if not isinstance(cfg.get("model"), dict) or "kind" not in cfg["model"]:
+        raise CheckpointError(f"checkpoint {cpath}: config has no model description")
+    return cfg
+
+
+def load_checkpoint(path, expect_kind: str | None = None, device="cpu") -> tuple[PolicyModel, dict]:
+    """Rebuild a model from a checkpoint, refusing missing, truncated or mismatched files."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    wpath, cpath = checkpoint_paths(path)
+    cfg = read_checkpoint_config(path)
+    if not wpath.exists():
+        raise CheckpointError(f"checkpoint {wpath}: weights file missing")
+    if _sha256(wpath) != cfg.get("sha256"):
+        raise CheckpointError(f"checkpoint {wpath}: weights do not match the SHA-256 in {cpath.name} "
+                              "(truncated or corrupted file)")
+    kind = cfg["model"]["kind"]
+    if expect_kind is not None and kind != expect_kind:
+        raise CheckpointError(f"checkpoint {wpath}: holds a {kind!r} model, expected {expect_kind!r}")
+    kwargs = {k: v for k, v in cfg["model"].items() if k != "kind"}
+    if kind == "ddpm":                       # written before x0-prediction existed: epsilon
+        kwargs.setdefault("prediction_type", "epsilon")
+    model = build_model(kind, **kwargs)
+    try:
+        state = load_file(str(wpath), device=str(device))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {wpath}: cannot read weights ({exc})") from None
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[0]
+        raise CheckpointError(f"checkpoint {wpath}: weights do not fit a {kind!r} model ({first})") from None
+    return model.to(device).eval(), cfg

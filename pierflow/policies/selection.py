@@ -1,0 +1,66 @@
+"""Model selection that tracks the closed loop, not only the training objective.
+
+The validation loss of a diffusion model can fall while its closed-loop success stays flat:
+epsilon-prediction's loss is dominated by the low-noise steps (``pierflow.policies.diffusion``).  Two
+measures that do track the loop are recorded per epoch by the trainer:
+
+* ``x0_errors``: for a diffusion model, the mean squared error of the one-step ``x0_hat`` at the
+  sampler's first steps (t = 99, the first DDPM step; 84 and 72, DDIM's first two), on a fixed
+  subset of the validation split, with fixed noise;
+* ``closed_loop``: success and collision rates of the model's controller driving
+  ``cases`` members of the **validation** scenario family under the paper protocol (lockstep,
+  float32 torch; a diffusion model is scored with its DDIM-8 sampler, 12x cheaper than DDPM-100).
+
+Evaluation-family cases (Table II) are never used for selection.
+"""
+from __future__ import annotations
+
+import copy
+
+import torch
+
+from ..threads import torch_threads
+
+X0_STEPS = (99, 84, 72)
+X0_SAMPLES = 4096
+
+
+def x0_errors(model, va_obs, va_act, steps=X0_STEPS, n: int = X0_SAMPLES) -> dict:
+    """``{"x0_t99": ..., "x0_t84": ..., ...}`` for diffusion models; ``{}`` for the others."""
+    if not hasattr(model, "x0_error"):
+        return {}
+    was = model.training
+    model.eval()
+    out = {f"x0_t{t}": model.x0_error(va_obs[:n], va_act[:n], t) for t in steps}
+    model.train(was)
+    return out
+
+
+def controller_for(model):
+    """A float32-torch controller around a copy of ``model`` (its training state untouched)."""
+    m = copy.deepcopy(model).cpu().eval()
+    kind = m.kind
+    if kind.startswith("pierflow"):
+        from .pierflow_controller import PierFlowController
+        return PierFlowController(m, backend="torch")
+    if kind == "bc":
+        from .bc import BCController
+        return BCController(m)
+    if kind == "ddpm":
+        from .diffusion import DiffusionController
+        return DiffusionController(m, "ddim")
+    raise ValueError(f"no controller for model kind {kind!r}")
+
+
+def closed_loop(model, cases: int = 200, start: int = 0, protocol=None) -> dict:
+    """``{"cl_success", "cl_collision", "cl_timeout", "cl_cases"}`` on validation-family cases."""
+    from ..env.scenarios import suite
+    from ..env.sim import run_batch
+    if cases < 1:
+        return {}
+    with torch_threads(torch.get_num_threads()), torch.inference_mode():
+        res = run_batch(suite("val", cases, start, protocol=protocol), controller_for(model), protocol=protocol)
+    n = len(res)
+    rate = {o: sum(r.outcome == o for r in res) / n for o in ("success", "collision", "timeout")}
+    return {"cl_success": rate["success"], "cl_collision": rate["collision"], "cl_timeout": rate["timeout"],
+            "cl_cases": n}

@@ -1,0 +1,568 @@
+"""The generic trainer: every model kind of ``networks.MODEL_KINDS`` trains through it.
+
+``python -m pierflow train --model {pierflow,pierflow-action-only,bc,ddpm} --data PATH --out PATH``
+
+What it does, the same for every kind (so the comparison of Table II is fair):
+
+1. Loads the expert dataset (``pierflow.expert.dataset.load``) and splits it 90/10 *by episode*
+   (``pierflow.expert.dataset.split`` with the fixed split seed ``SPLIT_SEED``, so every model and
+   every training seed sees the same training and validation episodes).
+2. Builds a fresh model (``networks.build_model(kind)``), seeds torch, and fits the observation
+   normaliser ``model.net.normalizer`` on the training split only.
+3. Adam, mini-batches drawn by a seeded permutation each epoch, the learning rate decayed
+   along a cosine from ``lr`` to ``lr * LR_FLOOR`` over the planned epochs (computed from the
+   epoch index, so a resumed run follows the same schedule).
+4. After each epoch the validation losses (every term the model reports) are computed with a
+   fixed noise seed, so epochs are comparable; the checkpoint with the lowest validation
+   ``total`` is kept at ``OUT`` (safetensors + JSON, see ``networks.save_checkpoint``).
+5. A resume state (current weights, Adam moments, history) is written atomically after each
+   epoch beside ``OUT`` as ``OUT.resume.safetensors`` + ``OUT.resume.json`` (no pickle); with
+   ``--resume`` training continues from it.  It is removed when the run completes unless
+   ``keep_resume`` is set.
+
+The model interface it relies on (``networks.PolicyModel``): ``.net`` (a ``ConditionalMLP`` with
+its ``normalizer``), ``compute_loss(obs, actions) -> (loss, {term: float, "total": float})``
+and ``config()``.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..config import quick_or
+from ..errors import PierflowError
+from ..io import atomic_path, atomic_write_json, read_json
+from .networks import MODEL_KINDS, build_model, checkpoint_paths, count_parameters, save_checkpoint
+
+SPLIT_SEED = 0          # the 90/10 episode split is the same for every model and training seed
+VAL_FRAC = 0.1
+VAL_NOISE_SEED = 12345  # validation losses use the same noise draws every epoch
+LR_FLOOR = 0.1          # the cosine schedule ends at lr * LR_FLOOR
+DEFAULTS = {"epochs": 20, "batch_size": 256, "lr": 1e-3, "seed": 0}
+SELECT = ("val", "closed-loop")
+
+
+class TrainError(PierflowError):
+    """Bad training arguments, an unusable dataset or resume state."""
+
+
+# ----------------------------------------------------------------------------------------
+# helpers
+# ----------------------------------------------------------------------------------------
+def resolve_device(device: str = "auto") -> torch.device:
+    """``auto``: the GPU when torch sees one, else the CPU."""
+    if device in (None, "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise TrainError("--device cuda: no CUDA device is visible to torch")
+    if device not in ("cpu", "cuda"):
+        raise TrainError(f"--device must be auto, cpu or cuda, got {device!r}")
+    return torch.device(device)
+
+
+def fit_normalizer(normalizer, obs) -> None:
+    """Fit ``normalizer`` on ``obs``; features that are constant in the data keep a unit scale.
+
+    The MPC expert never turns (zero commanded yaw rate), so ``omega`` and ``u_{t-1}[omega]`` are
+    exactly 0 in every demonstration.  A tiny fitted std would blow a learned policy's own small
+    yaw rates up into huge, never-seen network inputs; with std = 1 they stay tiny.
+    """
+    normalizer.fit(obs)
+    with torch.no_grad():
+        const = torch.as_tensor(np.asarray(obs).std(0) < 1e-6)
+        normalizer.std[const] = 1.0
+
+
+def lr_at(epoch: int, epochs: int, lr: float) -> float:
+    """Cosine decay from ``lr`` (epoch 0) to ``lr * LR_FLOOR`` (last epoch)."""
+    if epochs <= 1:
+        return lr
+    frac = epoch / (epochs - 1)
+    return lr * (LR_FLOOR + (1 - LR_FLOOR) * 0.5 * (1 + math.cos(math.pi * frac)))
+
+
+def load_data(data):
+    """``(dataset, source, hash)`` from a path (``pierflow.expert.dataset.load``) or a loaded dataset object."""
+    from ..expert import dataset as ds_mod
+    if isinstance(data, (str, Path)):
+        path = Path(data)
+        if not path.exists():
+            raise TrainError(f"dataset {path} does not exist (make one with `python -m pierflow collect`)")
+        ds = ds_mod.load(path)
+        return ds, str(path), ds_mod.content_hash(ds)
+    if isinstance(data, ds_mod.Dataset):
+        return data, str(data.path or "in-memory dataset"), ds_mod.content_hash(data)
+    raise TrainError(f"train: data must be a dataset path or a pierflow.expert.dataset.Dataset, got {type(data).__name__}")
+
+
+def resume_paths(out) -> tuple[Path, Path]:
+    wpath, _ = checkpoint_paths(out)
+    stem = wpath.with_suffix("")
+    return stem.with_name(stem.name + ".resume.safetensors"), stem.with_name(stem.name + ".resume.json")
+
+
+def _save_resume(out, model, opt, state: dict) -> None:
+    """Weights + Adam moments as safetensors, counters and history as JSON (both atomic)."""
+    from safetensors.torch import save_file
+    wpath, jpath = resume_paths(out)
+    tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    osd = opt.state_dict()
+    for idx, st in osd["state"].items():
+        for key, val in st.items():
+            t = val if torch.is_tensor(val) else torch.tensor(float(val))
+            tensors[f"opt.{idx}.{key}"] = t.detach().cpu().contiguous()
+    with atomic_path(wpath) as tmp:
+        save_file(tensors, str(tmp))
+    state = dict(state, param_groups=osd["param_groups"])
+    atomic_write_json(jpath, state)
+
+
+def _load_resume(out, model, opt, device) -> dict:
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+    wpath, jpath = resume_paths(out)
+    if not (wpath.exists() and jpath.exists()):
+        raise TrainError(f"--resume: no resume state beside {out} ({wpath.name}, {jpath.name})")
+    state = read_json(jpath, f"--resume: resume state beside {out}:", TrainError)
+    try:
+        tensors = load_file(str(wpath), device=str(device))
+    except (SafetensorError, OSError) as exc:
+        raise TrainError(f"--resume: resume state beside {out} is unreadable ({exc})") from None
+    msd = {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}
+    try:
+        model.load_state_dict(msd, strict=True)
+    except RuntimeError as exc:
+        raise TrainError(f"--resume: resume state does not fit this model ({str(exc).splitlines()[0]})") from None
+    osd_state: dict = {}
+    for k, v in tensors.items():
+        if k.startswith("opt."):
+            _, idx, key = k.split(".", 2)
+            osd_state.setdefault(int(idx), {})[key] = v
+    opt.load_state_dict({"state": osd_state, "param_groups": state["param_groups"]})
+    return state
+
+
+def _batches(n: int, batch_size: int, generator: torch.Generator | None):
+    order = torch.randperm(n, generator=generator) if generator is not None else torch.arange(n)
+    for i in range(0, n, batch_size):
+        yield order[i:i + batch_size]
+
+
+def _accumulate(acc: dict, terms: dict, weight: int) -> None:
+    for k, v in terms.items():
+        acc[k] = acc.get(k, 0.0) + float(v) * weight
+
+
+def evaluate(model, obs: torch.Tensor, actions: torch.Tensor, batch_size: int = 1024,
+             seed: int = VAL_NOISE_SEED) -> dict:
+    """Mean of every loss term over a split, with the model's noise drawn from a fixed seed."""
+    was_training = model.training
+    model.eval()
+    acc: dict = {}
+    n = obs.shape[0]
+    devices = [obs.device] if obs.device.type == "cuda" else []
+    with torch.no_grad(), torch.random.fork_rng(devices=devices):
+        torch.manual_seed(seed)
+        for idx in _batches(n, batch_size, None):
+            _, terms = model.compute_loss(obs[idx], actions[idx])
+            _accumulate(acc, terms, len(idx))
+    model.train(was_training)
+    return {k: v / max(n, 1) for k, v in acc.items()}
+
+
+def _fmt(terms: dict) -> str:
+    return " ".join(f"{k} {v:.4g}" for k, v in terms.items())
+
+
+# ----------------------------------------------------------------------------------------
+# the trainer, in named steps
+# ----------------------------------------------------------------------------------------
+@dataclass
+class Run:
+    """Everything one training run is (what the checkpoint JSON records of it)."""
+
+    kind: str
+    epochs: int
+    batch_size: int
+    lr: float
+    seed: int
+    device: torch.device
+    source: str = ""
+    dhash: str = ""
+    n_train: int = 0
+    n_val: int = 0
+    max_batches: int | None = None
+    command: str | None = None
+    select: str = "val"
+    closed_loop_every: int = 0
+    closed_loop_cases: int = 0
+    patience: int | None = None
+
+
+@dataclass
+class Progress:
+    """The state that moves from epoch to epoch (and into the resume file)."""
+
+    history: list = field(default_factory=list)
+    steps: list = field(default_factory=list)
+    step: int = 0
+    start_epoch: int = 0
+    best_score: tuple = (math.inf,)
+    best_epoch: int = -1
+    elapsed_before: float = 0.0
+
+
+def _prepare(run: Run, data_path, model_kwargs, init_from, log):
+    """Data split, a fresh model with its normaliser fitted on the training split, warm start."""
+    from ..expert import dataset as ds_mod
+    ds, run.source, run.dhash = load_data(data_path)
+    train_idx, val_idx = (np.asarray(i) for i in ds_mod.split(ds, val_frac=VAL_FRAC, seed=SPLIT_SEED))
+    if len(train_idx) == 0 or len(val_idx) == 0:
+        raise TrainError(f"dataset {run.source}: too few episodes for a {1 - VAL_FRAC:.0%}/{VAL_FRAC:.0%} split")
+    run.n_train, run.n_val = len(train_idx), len(val_idx)
+    obs_all = np.asarray(ds.obs, dtype=np.float32)
+    act_all = np.asarray(ds.actions, dtype=np.float32)
+    torch.manual_seed(run.seed)
+    model = build_model(run.kind, **(model_kwargs or {}))
+    fit_normalizer(model.net.normalizer, obs_all[train_idx])   # statistics of the training split only
+    previous = _warm_start(model, run, init_from, log) if init_from is not None else None
+    model.to(run.device).train()
+    dev = run.device
+    tensors = [torch.as_tensor(a, device=dev) for a in (obs_all[train_idx], act_all[train_idx],
+                                                        obs_all[val_idx], act_all[val_idx])]
+    return model, tensors, previous
+
+
+def _warm_start(model, run: Run, init_from, log) -> dict:
+    """Load an earlier checkpoint's weights; returns the record of the runs before."""
+    from .networks import load_checkpoint
+    init_model, init_cfg = load_checkpoint(init_from, expect_kind=run.kind)
+    if init_cfg.get("dataset", {}).get("sha256") != run.dhash:
+        raise TrainError(f"--init-from {init_from}: trained on another dataset")
+    model.load_state_dict(init_model.state_dict())
+    prev_tr = init_cfg.get("training", {})
+    previous = {"checkpoint": str(init_from), "epochs": prev_tr.get("epochs_total", prev_tr.get("epochs_done")),
+                "wall_s": prev_tr.get("wall_s_total", prev_tr.get("wall_s")), "command": prev_tr.get("command"),
+                "history": chained_history(prev_tr),
+                "runs": list(prev_tr.get("previous_runs") or []) + [
+                    {"command": prev_tr.get("command"), "epochs": prev_tr.get("epochs_done"),
+                     "wall_s": prev_tr.get("wall_s")}]}
+    log(f"starting from {init_from} ({previous['epochs']} epochs trained before)")
+    return previous
+
+
+def _resume(run: Run, out, model, opt, log) -> Progress:
+    state = _load_resume(out, model, opt, run.device)
+    if state.get("kind") != run.kind or state.get("dataset_hash") != run.dhash:
+        raise TrainError(f"--resume: the resume state beside {out} is for {state.get('kind')!r} on "
+                         "another dataset; start without --resume")
+    prog = Progress(history=state["history"], start_epoch=state["epoch"],
+                    best_score=tuple(state.get("best_score") or (state["best_val"],)),
+                    best_epoch=state["best_epoch"], elapsed_before=state.get("wall_s", 0.0))
+    log(f"resuming {run.kind} from epoch {prog.start_epoch} (best epoch {prog.best_epoch})")
+    return prog
+
+
+def _run_epoch(run: Run, model, opt, tr_obs, tr_act, epoch: int, prog: Progress, progress: bool,
+               log_every: int) -> tuple[dict, float]:
+    """One pass over the training split (seeded batches and model noise): mean loss terms, lr."""
+    from ..progress import bar as progress_bar
+    from ..progress import on_terminal
+    cur_lr = lr_at(epoch, run.epochs, run.lr)
+    for g in opt.param_groups:
+        g["lr"] = cur_lr
+    gen = torch.Generator().manual_seed(run.seed * 100_003 + epoch)
+    torch.manual_seed(run.seed * 1_000_003 + epoch)       # the model's own noise (z_0, tau, ...)
+    n_tr = tr_obs.shape[0]
+    per_epoch = math.ceil(n_tr / run.batch_size)
+    if run.max_batches:
+        per_epoch = min(per_epoch, int(run.max_batches))
+    acc: dict = {}
+    seen = 0
+    bar = progress_bar(per_epoch, f"{run.kind} epoch {epoch + 1}/{run.epochs}", "batch",
+                       enabled=progress and on_terminal())
+    for b, idx in enumerate(_batches(n_tr, run.batch_size, gen)):
+        if b >= per_epoch:
+            break
+        idx = idx.to(run.device)
+        loss, terms = model.compute_loss(tr_obs[idx], tr_act[idx])
+        if not torch.isfinite(loss):
+            raise TrainError(f"{run.kind}: the loss became {float(loss)} in epoch {epoch + 1}; try a smaller --lr")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        _accumulate(acc, terms, len(idx))
+        seen += len(idx)
+        prog.step += 1
+        if log_every and prog.step % log_every == 0:
+            prog.steps.append({"step": prog.step, "epoch": epoch + 1, **terms})
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return {k: v / max(seen, 1) for k, v in acc.items()}, cur_lr
+
+
+def _validate(run: Run, model, va_obs, va_act, epoch: int) -> dict:
+    """Validation loss terms, the diffusion's one-step x0 errors, and (every few epochs) the
+    closed-loop score on validation-family cases (``pierflow.policies.selection``)."""
+    from . import selection
+    terms = evaluate(model, va_obs, va_act)
+    terms.update(selection.x0_errors(model, va_obs, va_act))
+    last = epoch + 1 == run.epochs
+    if run.closed_loop_every and ((epoch + 1) % run.closed_loop_every == 0 or last):
+        terms.update(selection.closed_loop(model, run.closed_loop_cases))
+    return terms
+
+
+def _score(run: Run, va_terms: dict) -> tuple | None:
+    """Smaller is better; ``None`` when this epoch cannot be compared (no closed loop run)."""
+    if run.select == "closed-loop":
+        if "cl_success" not in va_terms:
+            return None
+        return (-va_terms["cl_success"], va_terms["cl_collision"], va_terms["total"])
+    return (va_terms["total"],)
+
+
+def _save_best(run: Run, out, model, prog: Progress, wall: float, previous) -> None:
+    extra = _extra(run, prog, wall)
+    extra["architecture"] = dict(model.net.arch)
+    _add_previous(extra, previous)
+    extra["normalization"].update(mean=[round(float(x), 6) for x in model.net.normalizer.mean],
+                                  std=[round(float(x), 6) for x in model.net.normalizer.std])
+    save_checkpoint(out, model, extra=extra)
+
+
+def _finish(run: Run, out, prog: Progress, wall: float, previous, keep_resume: bool) -> Path:
+    """Record the whole run in the kept (best) checkpoint's config; drop the resume state."""
+    wpath, cpath = checkpoint_paths(out)
+    if prog.history and cpath.exists():
+        cfg = read_json(cpath, "checkpoint config", TrainError)
+        cfg["training"] = _extra(run, prog, wall)["training"]
+        _add_previous(cfg, previous)
+        atomic_write_json(cpath, cfg)
+    if not keep_resume:
+        for p in resume_paths(out):
+            p.unlink(missing_ok=True)
+    return wpath
+
+
+def _check_args(kind: str, epochs: int, batch_size: int, lr: float, select: str) -> None:
+    if kind not in MODEL_KINDS:
+        raise TrainError(f"unknown model {kind!r}; choose from {', '.join(MODEL_KINDS)}")
+    if epochs < 1 or batch_size < 1 or not lr > 0:
+        raise TrainError(f"epochs ({epochs}) and batch size ({batch_size}) must be >= 1 and lr ({lr}) > 0")
+    if select not in SELECT:
+        raise TrainError(f"--select must be one of {', '.join(SELECT)}, got {select!r}")
+
+
+def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_size: int = DEFAULTS["batch_size"],
+          lr: float = DEFAULTS["lr"], seed: int = DEFAULTS["seed"], device: str = "auto", resume: bool = False,
+          log=print, progress: bool = True, max_batches: int | None = None, keep_resume: bool = False,
+          model_kwargs: dict | None = None, command: str | None = None, log_every: int = 10,
+          time_budget_s: float | None = None, init_from=None, select: str | None = None,
+          closed_loop_every: int = 0, closed_loop_cases: int = 200, patience: int | None = None) -> dict:
+    """Train a ``kind`` model on a dataset and write its best checkpoint to ``out``.
+
+    ``data_path`` is a dataset file (or an already loaded dataset object).  ``max_batches``
+    caps the mini-batches per epoch.  ``time_budget_s`` fixes the number of epochs after the
+    first one of this run (the cosine schedule then follows the fixed number).  ``init_from``
+    starts from an earlier checkpoint of the same kind and dataset (a warm restart).
+    Selection (``select``): ``"val"`` keeps the epoch with the lowest validation ``total``;
+    ``"closed-loop"`` (the default for ``ddpm``) the one with the highest closed-loop success on
+    ``closed_loop_cases`` validation-family cases, run every ``closed_loop_every`` epochs
+    (``pierflow.policies.selection``; never evaluation cases).  ``patience`` stops after that many
+    epochs without a better score.  Returns a summary dict (``checkpoint``, ``epochs``,
+    ``best_epoch``, ``history``, ``final_val``, ``wall_s``, ``seconds_per_epoch``, ...).
+    """
+    select = select or ("closed-loop" if kind == "ddpm" and closed_loop_every else "val")
+    _check_args(kind, epochs, batch_size, lr, select)
+    log = log or (lambda *a, **k: None)
+    run = Run(kind, epochs, batch_size, lr, seed, resolve_device(device), max_batches=max_batches,
+              command=command, select=select, closed_loop_every=int(closed_loop_every or 0),
+              closed_loop_cases=int(closed_loop_cases), patience=patience)
+    t_start = time.perf_counter()
+    model, (tr_obs, tr_act, va_obs, va_act), previous = _prepare(run, data_path, model_kwargs, init_from, log)
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    prog = _resume(run, out, model, opt, log) if resume else Progress()
+    n_par = count_parameters(model)
+    log(f"training {kind} ({n_par:,} parameters) on {run.device}: {run.n_train:,} train / {run.n_val:,} val "
+        f"samples from {run.source}, {epochs} epochs, batch {batch_size}, lr {lr:g}, seed {seed}, "
+        f"selection by {select}")
+    epoch = prog.start_epoch
+    while epoch < run.epochs:
+        t0 = time.perf_counter()
+        tr_terms, cur_lr = _run_epoch(run, model, opt, tr_obs, tr_act, epoch, prog, progress, log_every)
+        va_terms = _validate(run, model, va_obs, va_act, epoch)
+        secs = time.perf_counter() - t0
+        prog.history.append({"epoch": epoch + 1, "lr": cur_lr, "seconds": round(secs, 2),
+                             "train": tr_terms, "val": va_terms})
+        if time_budget_s and epoch == prog.start_epoch:
+            _fit_budget(run, time_budget_s, time.perf_counter() - t_start, secs, epoch, log)
+        score = _score(run, va_terms)
+        improved = score is not None and score < prog.best_score
+        wall = prog.elapsed_before + time.perf_counter() - t_start
+        if improved:
+            prog.best_score, prog.best_epoch = score, epoch + 1
+            _save_best(run, out, model, prog, wall, previous)
+        _save_resume(out, model, opt, {"kind": kind, "dataset_hash": run.dhash, "epoch": epoch + 1,
+                                       "epochs": run.epochs, "best_val": prog.best_score[0],
+                                       "best_score": list(prog.best_score), "best_epoch": prog.best_epoch,
+                                       "history": prog.history, "wall_s": wall})
+        log(f"epoch {epoch + 1}/{run.epochs} ({secs:.1f} s): train {_fmt(tr_terms)} | val {_fmt(va_terms)}"
+            + ("  * best" if improved else ""))
+        epoch += 1
+        if patience and prog.best_epoch > 0 and epoch - prog.best_epoch >= patience:
+            log(f"no better {select} score for {patience} epochs: stopping at epoch {epoch}")
+            break
+    if prog.start_epoch >= run.epochs:
+        log(f"nothing to do: {prog.start_epoch} of {run.epochs} epochs already trained")
+    wall = prog.elapsed_before + time.perf_counter() - t_start
+    wpath = _finish(run, out, prog, wall, previous, keep_resume)
+    log(f"wrote {wpath} (best epoch {prog.best_epoch}, {select} score {prog.best_score[0]:.4g}) in {wall:.0f} s")
+    return _summary(run, prog, wpath, wall, n_par)
+
+
+def _fit_budget(run: Run, budget: float, used: float, secs: float, epoch: int, log) -> None:
+    fit = max(epoch + 1, min(run.epochs, int((budget - used) / secs) + epoch + 1))
+    if fit != run.epochs:
+        log(f"time budget {budget:.0f} s at {secs:.0f} s/epoch: {fit} epochs instead of {run.epochs}")
+        run.epochs = fit
+
+
+def _summary(run: Run, prog: Progress, wpath, wall: float, n_par: int) -> dict:
+    h = prog.history
+    best = h[prog.best_epoch - 1]["val"] if prog.best_epoch > 0 and h else None
+    return {"kind": run.kind, "checkpoint": str(wpath), "epochs": len(h), "best_epoch": prog.best_epoch,
+            "best_val": best["total"] if best else None, "best_score": list(prog.best_score),
+            "history": h, "final_train": h[-1]["train"] if h else None,
+            "final_val": h[-1]["val"] if h else None, "wall_s": round(wall, 2),
+            "seconds_per_epoch": round(float(np.mean([e["seconds"] for e in h])), 2) if h else None,
+            "dataset": run.source, "dataset_hash": run.dhash, "n_train": run.n_train, "n_val": run.n_val,
+            "device": str(run.device), "n_parameters": n_par, "steps": prog.steps, "select": run.select}
+
+
+def chained_history(tr: dict) -> list[dict]:
+    """Every epoch of a checkpoint's training, earlier warm-started runs first, numbered 1, 2, ...
+
+    ``tr`` is a checkpoint's ``cfg["training"]``: its ``previous_history`` (the runs before,
+    already chained) followed by its own ``history``.
+    """
+    hist = [dict(h) for h in tr.get("previous_history") or []]
+    start = len(hist)
+    hist += [{"epoch": start + i + 1, "train_total": h["train_total"], "val_total": h["val_total"]}
+             for i, h in enumerate(tr.get("history") or [])]
+    return hist
+
+
+def _add_previous(cfg: dict, previous: dict | None) -> None:
+    """Record a warm start (``init_from``) in a checkpoint config: totals and history over all runs."""
+    if not previous:
+        return
+    tr = cfg["training"]
+    tr["init_from"] = {k: previous[k] for k in ("checkpoint", "epochs", "wall_s", "command")}
+    tr["previous_history"] = previous["history"]
+    tr["previous_runs"] = previous["runs"]
+    tr["epochs_total"] = (previous["epochs"] or 0) + tr["epochs_done"]
+    tr["wall_s_total"] = round((previous["wall_s"] or 0) + tr["wall_s"], 2)
+
+
+def _extra(run: Run, prog: Progress, wall: float) -> dict:
+    """The ``extra`` block of the checkpoint JSON: where the weights came from."""
+    history = prog.history
+    best = history[prog.best_epoch - 1] if prog.best_epoch >= 1 else history[-1]
+    return {"dataset": {"source": run.source, "sha256": run.dhash, "n_train": run.n_train, "n_val": run.n_val,
+                        "split": {"by": "episode", "val_frac": VAL_FRAC, "seed": SPLIT_SEED}},
+            "normalization": {"source": "training split", "n": run.n_train},
+            "training": {"kind": run.kind, "epochs_done": len(history), "epochs_planned": run.epochs,
+                         "best_epoch": prog.best_epoch, "batch_size": run.batch_size, "lr": run.lr,
+                         "lr_schedule": f"cosine to {LR_FLOOR:g} x lr", "optimizer": "Adam",
+                         "seed": run.seed, "device": str(run.device), "max_batches": run.max_batches,
+                         "selection": {"by": run.select, "closed_loop_every": run.closed_loop_every,
+                                       "closed_loop_cases": run.closed_loop_cases, "patience": run.patience},
+                         "wall_s": round(wall, 2),
+                         "seconds_per_epoch": round(float(np.mean([h["seconds"] for h in history])), 2),
+                         "best_train": best["train"], "best_val": best["val"],
+                         "final_train": history[-1]["train"], "final_val": history[-1]["val"],
+                         "history": [{"epoch": h["epoch"], "train_total": h["train"]["total"],
+                                      "val_total": h["val"]["total"],
+                                      **{k: v for k, v in h["val"].items() if k.startswith(("cl_", "x0_t"))}}
+                                     for h in history],
+                         "command": run.command or " ".join(["python -m pierflow"] + sys.argv[1:])}}
+
+
+# ----------------------------------------------------------------------------------------
+# command line
+# ----------------------------------------------------------------------------------------
+def add_cli(sub) -> None:
+    p = sub.add_parser("train", help="train a policy (pierflow, pierflow-action-only, bc, ddpm) on a dataset",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--model", required=True, choices=list(MODEL_KINDS))
+    p.add_argument("--data", default=None, help="dataset .npz (default: the full dataset in data/)")
+    p.add_argument("--out", required=True, help="checkpoint path (NAME, NAME.safetensors or NAME.json)")
+    p.add_argument("--epochs", type=int, default=quick_or(DEFAULTS["epochs"], 2), help="passes over the training split")
+    p.add_argument("--batch-size", type=int, default=DEFAULTS["batch_size"], help="samples per Adam step")
+    p.add_argument("--lr", type=float, default=DEFAULTS["lr"], help=f"initial Adam learning rate (cosine to {LR_FLOOR:g} x)")
+    p.add_argument("--seed", type=int, default=DEFAULTS["seed"], help="initialisation, batches and noise "
+                   f"(the train/val split is fixed, seed {SPLIT_SEED})")
+    p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"], help="auto: the GPU if present")
+    p.add_argument("--resume", action="store_true", help="continue from OUT.resume.* of an interrupted run")
+    p.add_argument("--max-batches", type=int, default=None, help="cap on mini-batches per epoch")
+    p.add_argument("--keep-resume", action="store_true", help="keep OUT.resume.* after the run")
+    p.add_argument("--no-progress", action="store_true", help="no tqdm bars")
+    p.add_argument("--init-from", default=None, help="start from this checkpoint's weights (warm restart)")
+    p.add_argument("--time-budget-min", type=float, default=None,
+                   help="fix the number of epochs after the first so that training fits this many minutes")
+    p.add_argument("--select", choices=SELECT, default=None,
+                   help="checkpoint selection (default: closed-loop for ddpm when --closed-loop-every is set, else val)")
+    p.add_argument("--closed-loop-every", type=int, default=0,
+                   help="run the closed-loop score on validation-family cases every N epochs (0: never)")
+    p.add_argument("--closed-loop-cases", type=int, default=200, help="validation-family cases of that score")
+    p.add_argument("--patience", type=int, default=None, help="stop after N epochs without a better score")
+    p.set_defaults(func=_cli)
+
+
+def _command_line(args, data) -> str:
+    """The canonical command line of a run (every option spelled out, for the checkpoint JSON)."""
+    cmd = (f"python -m pierflow train --model {args.model} --data {data} --out {args.out} "
+           f"--epochs {args.epochs} --batch-size {args.batch_size} --lr {args.lr:g} --seed {args.seed} "
+           f"--device {args.device}")
+    if args.max_batches:
+        cmd += f" --max-batches {args.max_batches}"
+    if args.time_budget_min:
+        cmd += f" --time-budget-min {args.time_budget_min:g}"
+    if args.init_from:
+        cmd += f" --init-from {args.init_from}"
+    if args.select:
+        cmd += f" --select {args.select}"
+    if args.closed_loop_every:
+        cmd += f" --closed-loop-every {args.closed_loop_every} --closed-loop-cases {args.closed_loop_cases}"
+    if args.patience:
+        cmd += f" --patience {args.patience}"
+    return cmd + (" --resume" if args.resume else "")
+
+
+def _cli(args) -> int:
+    data = args.data
+    if data is None:
+        from ..expert.dataset import DEFAULT_FULL
+        data = DEFAULT_FULL
+    summary = train(args.model, data, args.out, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+                    seed=args.seed, device=args.device, resume=args.resume, progress=not args.no_progress,
+                    max_batches=args.max_batches, keep_resume=args.keep_resume,
+                    time_budget_s=args.time_budget_min * 60 if args.time_budget_min else None,
+                    init_from=args.init_from, select=args.select, closed_loop_every=args.closed_loop_every,
+                    closed_loop_cases=args.closed_loop_cases, patience=args.patience,
+                    command=_command_line(args, data))
+    fv = summary["final_val"] or {}
+    print(f"{args.model}: {summary['epochs']} epochs in {summary['wall_s']:.0f} s "
+          f"({summary['seconds_per_epoch']} s/epoch), final val {_fmt(fv)}; best epoch {summary['best_epoch']} "
+          f"-> {summary['checkpoint']}")
+    return 0

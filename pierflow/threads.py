@@ -1,0 +1,30 @@
+"""The torch thread count: fixed for a measurement or a run, and restored afterwards.
+
+On a shared 2-core machine more intra-op threads than free cores slow batched inference down
+several-fold, so every timed or batched run fixes the count and records it.
+"""
+from __future__ import annotations
+
+from contextlib import contextmanager
+
+
+def set_threads(threads: int | None) -> int | None:
+    """Fix the torch intra-op thread count (``None`` leaves it); returns the count in force."""
+    try:
+        import torch
+    except ImportError:  # pragma: no cover
+        return None
+    if threads is not None:
+        torch.set_num_threads(int(threads))
+    return torch.get_num_threads()
+
+
+@contextmanager
+def torch_threads(threads: int | None):
+    """``with torch_threads(1): ...`` runs the block with that many threads, then restores the count."""
+    before = set_threads(None)
+    set_threads(threads)
+    try:
+        yield set_threads(None)
+    finally:
+        set_threads(before)

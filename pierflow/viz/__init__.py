@@ -1,0 +1,1 @@
+"""The figures of the book, one module per part (matplotlib)."""

@@ -1,0 +1,207 @@
+"""One backend for every learned row: BC, DDPM and DDIM on torch / ONNX float32 / ONNX int8.
+
+The models are untrained (built here, random normaliser statistics so that the folding of the
+normaliser into BC's first layer is exercised), saved and loaded through ``load_controller`` so
+that the registry factories pass ``backend`` through.
+
+Tolerances (measured on these untrained models, 50 random views):
+* float32 ONNX against torch: chunks agree to ~1e-8 (asserted: 1e-4);
+* int8 ONNX against torch: chunks within ~3e-4 (BC) and ~2.5e-3 (DDIM 8 / DDPM 10 steps) of the
+  float32 ones, the raw network output within ~6e-3 (asserted: 1e-2, with chassis limits of 1).
+"""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from pierflow import cli, load_controller
+from pierflow.config import CHUNK_DIM
+from pierflow.env.controller import View
+from pierflow.errors import PierflowError
+from pierflow.eval import latency
+from pierflow.policies import ort_backend
+from pierflow.policies.bc import LIMITS, BCController, BCPolicy
+from pierflow.policies.diffusion import DiffusionController, DiffusionPolicy
+from pierflow.policies.networks import save_checkpoint
+
+torch.set_num_threads(1)
+pytest.importorskip("onnxruntime")
+pytest.importorskip("onnx")
+
+FP32_TOL = 1e-4          # float32 ONNX vs torch, chunks
+INT8_TOL = 1e-2          # int8 ONNX vs torch, chunks and raw network output (measured <= 6e-3)
+N_VIEWS = 50
+
+
+def _random_views(n, seed=0):
+    """Views scattered over validation scenarios (as in tests/test_bc_diffusion.py)."""
+    from pierflow.env import scenarios
+    rng = np.random.default_rng(seed)
+    views = []
+    for i in range(n):
+        sc = scenarios.sample(i, "val")
+        state = sc.start.copy()
+        state[:2] += rng.uniform(0, 2.5, 2)
+        state[3:6] = rng.uniform(-1, 1, 3)
+        views.append(View.from_world(0.0, state, sc.goal, sc.obstacles_at(rng.uniform(0, 3)),
+                                     u_prev=rng.uniform(-1, 1, 3)))
+    return views
+
+
+def _batched(views):
+    return View(t=np.zeros(len(views)), state=np.stack([v.state for v in views]),
+                goal=np.stack([v.goal for v in views]), obstacles=np.stack([v.obstacles for v in views]),
+                mask=np.stack([v.mask for v in views]), u_prev=np.stack([v.u_prev for v in views]))
+
+
+def _randomise_normalizer(model):
+    with torch.no_grad():
+        model.net.normalizer.mean.normal_(0, 0.5)
+        model.net.normalizer.std.uniform_(0.5, 2.0)
+    return model
+
+
+@pytest.fixture(scope="module")
+def ckpts(tmp_path_factory):
+    d = tmp_path_factory.mktemp("backend_ckpt")
+    torch.manual_seed(1)
+    save_checkpoint(d / "bc", _randomise_normalizer(BCPolicy()), {"note": "untrained"})
+    save_checkpoint(d / "ddpm", _randomise_normalizer(DiffusionPolicy()), {"note": "untrained"})
+    return d
+
+
+@pytest.fixture(scope="module")
+def views():
+    v = _random_views(N_VIEWS)
+    return v, _batched(v)
+
+
+# (registry name, checkpoint file, extra keywords): DDPM with a few steps keeps the test short
+CASES = [("bc", "bc", {}), ("ddim", "ddpm", {"fresh_noise": False}),
+         ("ddpm", "ddpm", {"fresh_noise": False, "steps": 10})]
+
+
+def _load(name, ckpts, backend, **kw):
+    case = next(c for c in CASES if c[0] == name)
+    return load_controller(name, checkpoint=ckpts / case[1], backend=backend, **{**case[2], **kw})
+
+
+def _raw(out) -> np.ndarray:
+    return out.numpy() if isinstance(out, torch.Tensor) else np.asarray(out)
+
+
+# ----------------------------------------------------------------------------------------
+# names and resolution
+# ----------------------------------------------------------------------------------------
+def test_unknown_backend_is_refused_naming_the_valid_ones(ckpts):
+    for make in (lambda: BCController(BCPolicy(hidden=8), backend="tensorflow"),
+                 lambda: DiffusionController(DiffusionPolicy(hidden=8), "ddim", backend="tensorflow"),
+                 lambda: load_controller("bc", checkpoint=ckpts / "bc", backend="tensorflow"),
+                 lambda: load_controller("ddim", checkpoint=ckpts / "ddpm", backend="tensorflow")):
+        with pytest.raises(PierflowError, match="backend must be one of torch, onnx, onnx-int8, auto") as exc:
+            make()
+        assert isinstance(exc.value, ValueError)
+    with pytest.raises(PierflowError, match="--backend must be one of"):
+        latency.with_backend({}, ["bc"], "tensorflow")
+
+
+def test_every_learned_controller_resolves_auto_the_same_way(ckpts):
+    want = ort_backend.resolve("auto")
+    assert want == ort_backend.DEFAULT_BACKEND == "onnx-int8"           # onnxruntime is installed here
+    for name, _, _ in CASES:                                              # the factories' default is auto
+        ctrl = _load(name, ckpts, "auto")
+        assert ctrl.backend == want and ctrl.requested_backend == "auto"
+        assert load_controller(name, checkpoint=ckpts / ("bc" if name == "bc" else "ddpm")).backend == want
+    # the constructors' own default stays torch, as PierFlowController's
+    assert BCController(BCPolicy(hidden=8)).backend == "torch"
+    assert DiffusionController(DiffusionPolicy(hidden=8), "ddim").backend == "torch"
+
+
+# ----------------------------------------------------------------------------------------
+# torch is the old behaviour; ONNX float32 and int8 against it
+# ----------------------------------------------------------------------------------------
+def test_torch_backend_is_exactly_the_old_arithmetic(ckpts, views):
+    """``backend="torch"``: bit-for-bit the torch computation the controllers ran before backends."""
+    singles, batch = views
+    obs = torch.from_numpy(batch.obs.astype(np.float32))
+    bc = _load("bc", ckpts, "torch")
+    assert bc.backend == "torch" and bc._ort is None
+    with torch.inference_mode():
+        want = np.clip(bc.network(obs).numpy().reshape(-1, 20, 3) * (1.0 / bc.model.gamma_scale), -LIMITS, LIMITS)
+    assert np.array_equal(bc.plan_batch(batch), want)
+    assert isinstance(bc.network_forward(singles[0]), torch.Tensor)
+    for name in ("ddim", "ddpm"):
+        ctrl = _load(name, ckpts, "torch")
+        assert ctrl.backend == "torch" and ctrl._mlp is ctrl.network.mlp
+        x = ctrl.model.denoise(obs, ctrl.method, noise=ctrl.noise, plan=ctrl.steps_plan, phi=ctrl.phi)
+        want = np.clip(x.numpy().reshape(-1, 20, 3) * (1.0 / ctrl.model.gamma_scale), -LIMITS, LIMITS)
+        assert np.array_equal(ctrl.plan_batch(batch), want)
+
+
+@pytest.mark.parametrize("backend,tol", [("onnx", FP32_TOL), ("onnx-int8", INT8_TOL)])
+@pytest.mark.parametrize("name", [c[0] for c in CASES])
+def test_onnx_backends_match_torch_chunks(name, backend, tol, ckpts, views):
+    singles, batch = views
+    ref, ctrl = _load(name, ckpts, "torch"), _load(name, ckpts, backend)
+    assert ctrl.backend == backend and ctrl._ort is not None
+    want, got = ref.plan_batch(batch), ctrl.plan_batch(batch)
+    assert got.shape == want.shape == (N_VIEWS, 20, 3)
+    err = float(np.abs(got - want).max())
+    assert err < tol, (name, backend, err)
+    # one-by-one decisions run the same backend: equal to a batch of one; to the big batch within
+    # the tolerance (int8 quantises each call's inputs with that call's range, so a batch of 50 and a
+    # batch of one round differently)
+    one = np.stack([ctrl.plan(v).chunk for v in singles[:10]])
+    assert np.allclose(one, np.concatenate([ctrl.plan_batch(_batched([v])) for v in singles[:10]]), atol=1e-6)
+    assert np.allclose(one, got[:10], atol=1e-5 if backend == "onnx" else tol)
+    # network_forward (what the latency protocol times) goes through the backend too
+    raw_ref, raw = _raw(ref.network_forward(singles[0])), _raw(ctrl.network_forward(singles[0]))
+    assert raw.shape == raw_ref.shape == (1, CHUNK_DIM)
+    raw_err = float(np.abs(raw - raw_ref).max())
+    assert raw_err < tol, (name, backend, raw_err)
+    if backend == "onnx-int8":
+        assert err > 0 and raw_err > 0          # really int8, not a float32 path in disguise
+
+
+def test_bc_session_is_the_whole_forward_with_the_normaliser_folded(ckpts, views):
+    _, batch = views
+    ctrl = _load("bc", ckpts, "onnx")
+    obs = np.ascontiguousarray(batch.obs, dtype=np.float32)
+    out = ctrl._ort.run(None, {"input": obs})[0]                        # raw S_t in, scaled chunk out
+    with torch.inference_mode():
+        want = ctrl.network(torch.from_numpy(obs)).numpy()
+    assert np.allclose(out, want, atol=1e-5)
+    assert float(ctrl.network.normalizer.std.min()) < 0.99              # the folding was exercised
+
+
+def test_int8_quantises_the_big_layers_only(ckpts):
+    import onnx
+    ctrl = _load("ddim", ckpts, "torch")
+    graph = ort_backend.mlp_graph(ort_backend.linear_layers(ctrl.network.mlp))
+    q = onnx.load_from_string(ort_backend.quantize_int8(graph))
+    ops = {n.name: n.op_type for n in q.graph.node}
+    assert ops["input_matmul"] == "MatMul"                               # [x_t, phi, S_t] stays float32
+    assert sum(op == "MatMulInteger" for op in ops.values()) == 3        # the 1024-wide layers
+
+
+# ----------------------------------------------------------------------------------------
+# the command line
+# ----------------------------------------------------------------------------------------
+def test_backend_keyword_reaches_only_learned_controllers():
+    kw = latency.with_backend({"bc": {"checkpoint": "x"}}, ["bc", "mpc", "cbf", "goal", "ddim"], "torch")
+    assert kw == {"bc": {"checkpoint": "x", "backend": "torch"}, "ddim": {"backend": "torch"}}
+    assert latency.with_backend({"bc": {"checkpoint": "x"}}, ["bc", "mpc"], None) == {"bc": {"checkpoint": "x"}}
+
+
+@pytest.mark.parametrize("backend", ["torch", "onnx"])
+def test_latency_cli_records_the_backend_of_every_learned_controller(backend, ckpts, tmp_path):
+    out = tmp_path / "lat.json"
+    argv = ["latency", "--controllers", "goal,bc,ddim", "--queries", "5", "--backend", backend,
+            "--checkpoint", f"bc={ckpts / 'bc'}", "--checkpoint", f"ddim={ckpts / 'ddpm'}", "--out", str(out)]
+    assert cli.main(argv) == 0                      # GoToGoal would refuse a backend keyword
+    doc = json.loads(out.read_text())
+    assert doc["controllers"]["bc"]["backend"] == backend
+    assert doc["controllers"]["ddim"]["backend"] == backend
+    assert "backend" not in doc["controllers"]["goal"]
+    assert doc["controllers"]["bc"]["network_ms"]["n"] == 5

@@ -1,0 +1,162 @@
+"""The book as a static site (``make book``), opened page by page in headless Chromium.
+
+Every chapter of notebooks/ has its page; each shows at least one rendered figure (an ``<img>``
+that decoded to a non-zero size; chapter 10: the meshcat scene's iframe, drawn), no error output
+(no traceback, no stderr or error block), its math typeset by the site's own MathJax, and loads
+nothing from outside the site; the ipywidgets explorer of chapter 06 renders its controls; the
+screenshots of the index and of chapter 08 (written to book/_build/screenshots/) are not blank.
+
+Skipped while book/_build/html does not exist (``make book`` builds it); ``PIERFLOW_REQUIRE_BOOK=1``
+(``make test-book``, CI) turns that skip into a failure.  Chromium is found and required as in
+test_browser.py (``PIERFLOW_CHROMIUM``, ``PIERFLOW_REQUIRE_BROWSER``), whose helpers these reuse.
+"""
+import html
+import json
+import os
+import re
+import subprocess
+import tempfile
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_browser import _chromium, _screenshot
+
+pytestmark = pytest.mark.browser
+
+ROOT = Path(__file__).resolve().parents[1]
+SITE = ROOT / "book" / "_build" / "html"
+SHOTS = ROOT / "book" / "_build" / "screenshots"
+CHAPTERS = sorted(p.stem for p in (ROOT / "notebooks").glob("[0-9][0-9]_*.ipynb"))
+SCENE_CHAPTER = "10_edge_deployment"
+WIDGET_CHAPTER = "06_parallel_sampling_and_selection"
+
+# what the probe page reports about the page it loads (file:// pages may read each other only with
+# --allow-file-access-from-files, which the probe's Chromium gets)
+PROBE = """<!doctype html><html><body><pre id="out">pending</pre>
+<iframe id="page" src="%(url)s" style="width:1200px;height:900px"></iframe>
+<script>
+const frame = document.getElementById("page");
+frame.addEventListener("load", () => setTimeout(() => {
+  let r;
+  try {
+    const d = frame.contentDocument;
+    const scenes = [...d.querySelectorAll("iframe[srcdoc]")].filter(f => f.srcdoc.includes("MeshCat"));
+    r = {
+      title: d.title,
+      images: [...d.querySelectorAll("img")].map(i => ({src: i.getAttribute("src"), w: i.naturalWidth,
+                                                      h: i.naturalHeight, complete: i.complete})),
+      scenes: scenes.map(f => ({canvases: f.contentDocument ? f.contentDocument.querySelectorAll("canvas").length : -1,
+                                height: f.getBoundingClientRect().height})),
+      math: d.querySelectorAll(".math").length,
+      typeset: d.querySelectorAll("mjx-container").length,
+      widget_views: d.querySelectorAll('script[type="application/vnd.jupyter.widget-view+json"]').length,
+      widgets_rendered: d.querySelectorAll(".jupyter-widgets.widget-slider, .widget-slider").length,
+      text: d.body.innerText.length,
+    };
+  } catch (e) { r = {error: String(e)}; }
+  document.getElementById("out").textContent = JSON.stringify(r);
+}, 4000));
+</script></body></html>"""
+
+
+@pytest.fixture(scope="module")
+def site():
+    if not (SITE / "index.html").exists():
+        if os.environ.get("PIERFLOW_REQUIRE_BOOK") == "1":
+            pytest.fail(f"PIERFLOW_REQUIRE_BOOK=1 but {SITE} has no index.html (make book)")
+        pytest.skip("the book is not built (make book; make test-book builds it and runs this)")
+    return SITE
+
+
+@pytest.fixture(scope="module")
+def browser(site):
+    return _chromium()
+
+
+def _page(site, chapter) -> Path:
+    page = site / "chapters" / f"{chapter}.html"
+    assert page.exists(), f"no page for {chapter} in the built book ({page})"
+    return page
+
+
+class _Resources(HTMLParser):
+    """Every URL a page loads by itself (scripts, styles, images, frames; not the links one follows)."""
+
+    def __init__(self):
+        super().__init__()
+        self.urls = []
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag in ("script", "img", "iframe", "source", "video", "audio", "embed") and a.get("src"):
+            self.urls.append(a["src"])
+        if tag == "link" and a.get("href") and (a.get("rel") or "") in ("stylesheet", "preload", "icon", "modulepreload"):
+            self.urls.append(a["href"])
+
+
+def _probe(browser, page: Path) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        probe = Path(tmp) / "probe.html"
+        probe.write_text(PROBE % {"url": page.resolve().as_uri()})
+        cmd = ["timeout", "90", browser, "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
+               "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run",
+               "--allow-file-access-from-files", f"--user-data-dir={tmp}/profile", "--window-size=1300,1000",
+               "--virtual-time-budget=15000", "--dump-dom", probe.as_uri()]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, f"chromium failed ({proc.returncode}): {proc.stderr[-800:]}"
+    m = re.search(r'<pre id="out">(.*?)</pre>', proc.stdout, re.S)
+    assert m and m.group(1) != "pending", f"the probe of {page.name} reported nothing: {proc.stdout[:500]}"
+    report = json.loads(html.unescape(m.group(1)))
+    assert "error" not in report, f"the probe could not read {page.name}: {report['error']}"
+    return report
+
+
+def test_the_index_links_every_chapter(site):
+    index = (site / "index.html").read_text()
+    for chapter in CHAPTERS:
+        assert f'href="chapters/{chapter}.html' in index, f"the index does not link {chapter}"
+
+
+@pytest.mark.parametrize("chapter", CHAPTERS)
+def test_chapter_page_has_no_error_output_and_loads_nothing_from_outside(site, chapter):
+    text = _page(site, chapter).read_text()
+    assert "Traceback" not in text, f"{chapter}: the page shows a traceback"
+    blocks = re.findall(r'class="[^"]*\boutput (stderr|traceback|error)\b', text)
+    assert not blocks, f"{chapter}: the page has {len(blocks)} error/stderr output block(s): {sorted(set(blocks))}"
+    parser = _Resources()
+    parser.feed(text)
+    outside = [u for u in parser.urls if re.match(r"^(https?:)?//", u)]
+    assert not outside, f"{chapter}: the page loads from outside the site: {outside[:5]}"
+
+
+@pytest.mark.parametrize("chapter", CHAPTERS)
+def test_chapter_page_renders_its_figures_math_and_widgets(site, browser, chapter):
+    r = _probe(browser, _page(site, chapter))
+    broken = [i["src"] for i in r["images"] if not (i["w"] > 0 and i["h"] > 0)]
+    assert not broken, f"{chapter}: images that did not render: {broken[:5]}"
+    figures = [i for i in r["images"] if i["w"] > 50 and i["h"] > 50]
+    if chapter == SCENE_CHAPTER:
+        assert r["scenes"], f"{chapter}: no meshcat scene iframe on the page"
+        assert all(s["canvases"] > 0 and s["height"] > 100 for s in r["scenes"]), f"{chapter}: scene not drawn {r['scenes']}"
+    else:
+        assert figures, f"{chapter}: no rendered figure on the page ({len(r['images'])} <img>)"
+    if r["math"]:
+        assert r["typeset"] > 0, f"{chapter}: {r['math']} math elements but MathJax typeset none"
+    if chapter == WIDGET_CHAPTER:
+        assert r["widget_views"] > 0, f"{chapter}: the widget explorer's state was not saved into the page"
+        assert r["widgets_rendered"] > 0, f"{chapter}: the widget explorer's sliders did not render"
+
+
+@pytest.mark.parametrize("name,path", [("index", "index.html"), ("08_benchmark", "chapters/08_benchmark.html")])
+def test_screenshot_is_not_blank(site, browser, name, path):
+    from PIL import Image
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    png = SHOTS / f"{name}.png"
+    png.unlink(missing_ok=True)
+    _screenshot(browser, (site / path).resolve().as_uri(), png)
+    img = np.asarray(Image.open(png).convert("L")).astype(float)
+    assert img.shape == (600, 800)
+    dark = (img < 128).mean()
+    assert img.std() > 15.0 and dark > 0.005, f"{png} looks blank (std {img.std():.1f}, {dark:.2%} dark pixels)"
