@@ -16,16 +16,13 @@ Top level: ``config``, ``errors``, ``io``, ``progress``, ``registry`` (``load_co
 ``reproduce``, ``cli``, ``book``.  ``pierflow.kinematics``, ``pierflow.scenarios`` and
 ``pierflow.sim`` stay importable under those names (coursework uses them).
 """
-import sys as _sys
-
 from .config import DT, OBS_DIM, E, H, K, M  # noqa: F401
-from .env import kinematics, scenarios, sim  # noqa: F401
 from .env.controller import Controller, Plan, View  # noqa: F401
 from .registry import load_controller  # noqa: F401
 
-# the documented short paths of coursework: the same module objects under their old names
-for _name, _module in (("kinematics", kinematics), ("scenarios", scenarios), ("sim", sim)):
-    _sys.modules[f"{__name__}.{_name}"] = _module
+# ``pierflow.kinematics``, ``pierflow.scenarios`` and ``pierflow.sim`` (the documented short paths of
+# coursework) are small modules that hand over the ``pierflow.env`` ones: the same module objects,
+# imported only when asked for (kinematics imports torch).
 
 __version__ = "0.1.0"
 

@@ -4,10 +4,13 @@ The models are untrained (built here, random normaliser statistics so that the f
 normaliser into BC's first layer is exercised), saved and loaded through ``load_controller`` so
 that the registry factories pass ``backend`` through.
 
-Tolerances (measured on these untrained models, 50 random views):
-* float32 ONNX against torch: chunks agree to ~1e-8 (asserted: 1e-4);
-* int8 ONNX against torch: chunks within ~3e-4 (BC) and ~2.5e-3 (DDIM 8 / DDPM 10 steps) of the
-  float32 ones, the raw network output within ~6e-3 (asserted: 1e-2, with chassis limits of 1).
+Tolerances (measured on these untrained models, 50 random views, this machine's onnxruntime 1.23):
+* float32 ONNX against torch: chunks agree to 3e-8, the raw network output to 4e-8 (asserted: 1e-4);
+* int8 ONNX against torch, largest error over the 50 views: chunks 3.2e-4 batched / 7.0e-4 one by
+  one (BC), 2.3e-3 / 5.7e-3 (DDIM 8 steps), 2.4e-3 / 5.8e-3 (DDPM 10 steps); raw network output
+  7.0e-3 (BC, scaled chunk) and 7.2e-3 (denoiser) (asserted: 1e-2; the chassis limits are 1).
+  On the shipped, trained checkpoints the same comparison gives larger numbers (their outputs are
+  30 to 300 times larger): BC chunks 5.4e-2, DDIM / DDPM on ddpm-epsilon 8.4e-2 / 7.9e-2.
 """
 import json
 

@@ -32,32 +32,35 @@ CHAPTERS = sorted(p.stem for p in (ROOT / "notebooks").glob("[0-9][0-9]_*.ipynb"
 SCENE_CHAPTER = "10_edge_deployment"
 WIDGET_CHAPTER = "06_parallel_sampling_and_selection"
 
-# what the probe page reports about the page it loads (file:// pages may read each other only with
-# --allow-file-access-from-files, which the probe's Chromium gets)
+# the probe page loads every chapter page in turn into its iframe and reports what each one shows
+# (file:// pages may read each other only with --allow-file-access-from-files, which its Chromium gets);
+# one browser for all pages, since starting Chromium costs more than looking at a page
 PROBE = """<!doctype html><html><body><pre id="out">pending</pre>
-<iframe id="page" src="%(url)s" style="width:1200px;height:900px"></iframe>
+<iframe id="page" style="width:1200px;height:900px"></iframe>
 <script>
-const frame = document.getElementById("page");
-frame.addEventListener("load", () => setTimeout(() => {
-  let r;
-  try {
-    const d = frame.contentDocument;
-    const scenes = [...d.querySelectorAll("iframe[srcdoc]")].filter(f => f.srcdoc.includes("MeshCat"));
-    r = {
-      title: d.title,
-      images: [...d.querySelectorAll("img")].map(i => ({src: i.getAttribute("src"), w: i.naturalWidth,
-                                                      h: i.naturalHeight, complete: i.complete})),
-      scenes: scenes.map(f => ({canvases: f.contentDocument ? f.contentDocument.querySelectorAll("canvas").length : -1,
-                                height: f.getBoundingClientRect().height})),
-      math: d.querySelectorAll(".math").length,
-      typeset: d.querySelectorAll("mjx-container").length,
-      widget_views: d.querySelectorAll('script[type="application/vnd.jupyter.widget-view+json"]').length,
-      widgets_rendered: d.querySelectorAll(".jupyter-widgets.widget-slider, .widget-slider").length,
-      text: d.body.innerText.length,
-    };
-  } catch (e) { r = {error: String(e)}; }
-  document.getElementById("out").textContent = JSON.stringify(r);
-}, 4000));
+const pages = %(pages)s, out = {}, frame = document.getElementById("page");
+function inspect(d) {
+  const scenes = [...d.querySelectorAll("iframe[srcdoc]")].filter(f => f.srcdoc.includes("MeshCat"));
+  return {
+    title: d.title,
+    images: [...d.querySelectorAll("img")].map(i => ({src: i.getAttribute("src"), w: i.naturalWidth, h: i.naturalHeight})),
+    scenes: scenes.map(f => ({canvases: f.contentDocument ? f.contentDocument.querySelectorAll("canvas").length : -1,
+                              height: f.getBoundingClientRect().height})),
+    math: d.querySelectorAll(".math").length,
+    typeset: d.querySelectorAll("mjx-container").length,
+    widget_views: d.querySelectorAll('script[type="application/vnd.jupyter.widget-view+json"]').length,
+    widgets_rendered: d.querySelectorAll(".widget-slider").length,
+  };
+}
+function next(i) {
+  if (i >= pages.length) { document.getElementById("out").textContent = JSON.stringify(out); return; }
+  frame.onload = () => setTimeout(() => {
+    try { out[pages[i][0]] = inspect(frame.contentDocument); } catch (e) { out[pages[i][0]] = {error: String(e)}; }
+    next(i + 1);
+  }, 4000);
+  frame.src = pages[i][1];
+}
+next(0);
 </script></body></html>"""
 
 
@@ -96,21 +99,27 @@ class _Resources(HTMLParser):
             self.urls.append(a["href"])
 
 
-def _probe(browser, page: Path) -> dict:
+def _probe(browser, pages: dict) -> dict:
+    """{name: what the page shows} for {name: page path}, from one headless Chromium."""
     with tempfile.TemporaryDirectory() as tmp:
         probe = Path(tmp) / "probe.html"
-        probe.write_text(PROBE % {"url": page.resolve().as_uri()})
-        cmd = ["timeout", "90", browser, "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
+        probe.write_text(PROBE % {"pages": json.dumps([[n, p.resolve().as_uri()] for n, p in pages.items()])})
+        cmd = ["timeout", "400", browser, "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
                "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run",
                "--allow-file-access-from-files", f"--user-data-dir={tmp}/profile", "--window-size=1300,1000",
-               "--virtual-time-budget=15000", "--dump-dom", probe.as_uri()]
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+               f"--virtual-time-budget={20000 * len(pages)}", "--dump-dom", probe.as_uri()]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=450)
     assert proc.returncode == 0, f"chromium failed ({proc.returncode}): {proc.stderr[-800:]}"
     m = re.search(r'<pre id="out">(.*?)</pre>', proc.stdout, re.S)
-    assert m and m.group(1) != "pending", f"the probe of {page.name} reported nothing: {proc.stdout[:500]}"
-    report = json.loads(html.unescape(m.group(1)))
-    assert "error" not in report, f"the probe could not read {page.name}: {report['error']}"
-    return report
+    assert m and m.group(1) != "pending", f"the probe reported nothing: {proc.stdout[:500]}"
+    return json.loads(html.unescape(m.group(1)))
+
+
+@pytest.fixture(scope="module")
+def shown(site, browser):
+    """What each chapter page shows once Chromium has rendered it."""
+    pages = {c: site / "chapters" / f"{c}.html" for c in CHAPTERS}
+    return _probe(browser, {c: p for c, p in pages.items() if p.exists()})
 
 
 def test_the_index_links_every_chapter(site):
@@ -132,8 +141,11 @@ def test_chapter_page_has_no_error_output_and_loads_nothing_from_outside(site, c
 
 
 @pytest.mark.parametrize("chapter", CHAPTERS)
-def test_chapter_page_renders_its_figures_math_and_widgets(site, browser, chapter):
-    r = _probe(browser, _page(site, chapter))
+def test_chapter_page_renders_its_figures_math_and_widgets(site, shown, chapter):
+    _page(site, chapter)
+    r = shown.get(chapter)
+    assert r is not None, f"{chapter}: the probe did not reach this page"
+    assert "error" not in r, f"the probe could not read {chapter}: {r['error']}"
     broken = [i["src"] for i in r["images"] if not (i["w"] > 0 and i["h"] > 0)]
     assert not broken, f"{chapter}: images that did not render: {broken[:5]}"
     figures = [i for i in r["images"] if i["w"] > 50 and i["h"] > 50]

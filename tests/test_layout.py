@@ -7,9 +7,10 @@ import pierflow
 
 PKG = Path(pierflow.__file__).resolve().parent
 # the book's order; the base modules come first, the top-level assemblers last
-RANK = {"config": 0, "errors": 0, "io": 0, "progress": 0,
+RANK = {"config": 0, "errors": 0, "io": 0, "progress": 0, "threads": 0,
         "env": 1, "expert": 2, "policies": 3, "registry": 3.5, "eval": 4, "deploy": 5,
-        "viz": 6, "book": 7, "reproduce": 7, "cli": 8, "__main__": 9, "__init__": 9}
+        "viz": 6, "book": 7, "reproduce": 7, "cli": 8, "__main__": 9, "__init__": 9,
+        "kinematics": 9, "scenarios": 9, "sim": 9}          # the short paths of pierflow.env's modules
 MAX_FUNCTION_LINES = 80
 
 
@@ -88,3 +89,15 @@ def test_no_function_longer_than_the_limit():
                 if n > MAX_FUNCTION_LINES:
                     long.append(f"{name}.{node.name}: {n} lines")
     assert not long, "functions over the limit:\n" + "\n".join(long)
+
+
+def test_the_short_paths_are_the_env_modules_and_import_pierflow_stays_light():
+    import subprocess
+    import sys
+    code = ("import sys, pierflow; assert 'torch' not in sys.modules; "
+            "from pierflow.kinematics import rollout; from pierflow import scenarios, sim; "
+            "import pierflow.env.sim, pierflow.env.scenarios, pierflow.env.kinematics as k; "
+            "assert sim is pierflow.env.sim and scenarios is pierflow.env.scenarios and rollout is k.rollout; "
+            "print('ok')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "ok", out.stderr

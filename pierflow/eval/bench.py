@@ -38,7 +38,7 @@ from ..env.scenarios import load as load_scenarios
 from ..env.scenarios import suite
 from ..env.sim import OUTCOMES, run_batch, run_episode
 from ..errors import PierflowError
-from ..io import atomic_write_json, atomic_write_text
+from ..io import atomic_write_json, atomic_write_text, read_json
 from ..registry import parse_names
 from . import latency as lat
 from .stats import machine_info, summarize_ms, wilson
@@ -491,7 +491,9 @@ def add_cli(sub) -> None:
     m = sub.add_parser("bench-merge", help="merge benchmark results run on the same scenarios")
     m.add_argument("results", nargs="+")
     m.add_argument("--partial", action="store_true", help="allow controllers with missing shards (flagged)")
-    m.add_argument("--latency", help="take the latency blocks from this `pierflow latency` JSON")
+    m.add_argument("--latency", action="append",
+                   help="take the latency blocks from this `pierflow latency` JSON (repeatable, later wins; "
+                        "NAME,NAME=FILE takes only those controllers)")
     m.add_argument("--out", required=True)
     m.add_argument("--md")
     m.add_argument("--figure")
@@ -518,11 +520,12 @@ def _cli(args) -> int:
 
 def _cli_merge(args) -> int:
     doc = merge([load_results(p) for p in args.results], partial=args.partial)
-    if args.latency:
-        try:
-            lat_doc = json.loads(Path(args.latency).read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise BenchError(f"latency file {args.latency}: unreadable ({exc})") from None
-        doc = with_latency(doc, lat_doc, str(args.latency))
+    for item in args.latency or []:          # NAME,NAME=FILE takes only those controllers' blocks
+        names, _, path = item.rpartition("=") if "=" in item else ("", "", item)
+        lat_doc = read_json(path, "latency file", BenchError)
+        if names:
+            lat_doc = dict(lat_doc, controllers={n: b for n, b in lat_doc.get("controllers", {}).items()
+                                                 if n in names.split(",")})
+        doc = with_latency(doc, lat_doc, str(path))
     write_outputs(doc, args.out, args.md, args.figure)
     return 0

@@ -25,7 +25,8 @@ LABELS = {"mpc": "MPC", "cbf": "CBF", "bc": "BC-MLP", "ddpm": "DDPM", "ddim": "D
 ORDER = ["mpc", "mpc-single-start", "cbf", "cbf-half-margin", "bc", "ddpm", "ddim", "pierflow"]
 COLORS = {"mpc": "tab:gray", "cbf": "tab:orange", "bc": "tab:purple", "ddpm": "tab:brown",
           "ddim": "tab:pink", "pierflow": "tab:blue", "pierflow-action-only": "tab:cyan",
-          "goal": "tab:olive"}
+          "goal": "tab:olive", "mpc-single-start": "0.55", "cbf-half-margin": "tab:red",
+          "pierflow-fp32": "tab:green"}
 
 
 def label(name: str) -> str:
@@ -108,7 +109,8 @@ def plot_success_vs_latency(doc, ax=None, paper: bool = True):
         ax.errorbar([x], [y], yerr=[[y - lo], [hi - y]], xerr=xerr, fmt="o", color=col, ms=8,
                     capsize=3, label=label(name))
         # points near 100 % would overprint each other's labels: some go below
-        offset = {"cbf": (-28, 8), "pierflow": (6, -14), "bc": (6, -14), "ddim": (6, -14)}.get(name, (6, 8))
+        offset = {"cbf": (-28, 8), "pierflow": (6, -14), "bc": (6, -14), "ddim": (6, -14),
+                  "pierflow-fp32": (-40, -26)}.get(name, (6, 8))
         ax.annotate(label(name), (x, y), textcoords="offset points", xytext=offset, fontsize=9)
         if paper and name in PAPER_TABLE2:
             ps, *_, pl, _ = PAPER_TABLE2[name]
@@ -139,7 +141,7 @@ def plot_outcomes(doc, ax=None):
     ax.bar(x, coll, color="tab:red", label="collision")
     ax.bar(x, tout, bottom=coll, color="tab:orange", label="timeout")
     ax.bar(x, froz, bottom=coll + tout, color="gold", label="timeout (frozen)")
-    ax.set_xticks(x, [label(n) for n in names], rotation=20)
+    ax.set_xticks(x, [label(n) for n in names], rotation=35, ha="right", fontsize=8)
     ax.set_ylabel("failures [%]")
     ax.set_title("Failures per controller")
     for i, s in enumerate(succ):
