@@ -18,7 +18,7 @@ class PhaseLine:
         self.total, self.desc, self.unit = total, desc, unit
         self.n = 0
         self.postfix = ""
-        self.file = file or sys.stderr
+        self.file = file or sys.stdout      # a log line, not an error (a notebook shows stderr in red)
         self._t0 = time.perf_counter()
         self._closed = False
 
