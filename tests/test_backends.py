@@ -17,10 +17,10 @@ import json
 import numpy as np
 import pytest
 import torch
+from test_bc_diffusion import _batched, _random_views  # the same scattered validation views
 
 from pierflow import cli, load_controller
 from pierflow.config import CHUNK_DIM
-from pierflow.env.controller import View
 from pierflow.errors import PierflowError
 from pierflow.eval import latency
 from pierflow.policies import ort_backend
@@ -35,27 +35,6 @@ pytest.importorskip("onnx")
 FP32_TOL = 1e-4          # float32 ONNX vs torch, chunks
 INT8_TOL = 1e-2          # int8 ONNX vs torch, chunks and raw network output (measured <= 6e-3)
 N_VIEWS = 50
-
-
-def _random_views(n, seed=0):
-    """Views scattered over validation scenarios (as in tests/test_bc_diffusion.py)."""
-    from pierflow.env import scenarios
-    rng = np.random.default_rng(seed)
-    views = []
-    for i in range(n):
-        sc = scenarios.sample(i, "val")
-        state = sc.start.copy()
-        state[:2] += rng.uniform(0, 2.5, 2)
-        state[3:6] = rng.uniform(-1, 1, 3)
-        views.append(View.from_world(0.0, state, sc.goal, sc.obstacles_at(rng.uniform(0, 3)),
-                                     u_prev=rng.uniform(-1, 1, 3)))
-    return views
-
-
-def _batched(views):
-    return View(t=np.zeros(len(views)), state=np.stack([v.state for v in views]),
-                goal=np.stack([v.goal for v in views]), obstacles=np.stack([v.obstacles for v in views]),
-                mask=np.stack([v.mask for v in views]), u_prev=np.stack([v.u_prev for v in views]))
 
 
 def _randomise_normalizer(model):

@@ -39,6 +39,7 @@ from ..errors import PierflowError
 from ..io import atomic_write_json
 from ..policies.ort_backend import BACKENDS
 from ..registry import LEARNED, load_controller, parse_names
+from ..threads import set_threads  # noqa: F401  (lat.set_threads: the benchmark's name for it)
 from .stats import machine_info, summarize_ms
 
 WARMUP_MIN = 20
@@ -52,17 +53,6 @@ def load(name: str, **kwargs) -> Controller:
         raise PierflowError(f"controller {name!r} is not available ({exc})") from None
     except FileNotFoundError as exc:
         raise PierflowError(f"controller {name!r}: {exc}") from None
-
-
-def set_threads(threads: int | None) -> int | None:
-    """Fix the torch intra-op thread count (``None`` leaves it); returns the count in force."""
-    try:
-        import torch
-    except ImportError:  # pragma: no cover
-        return None
-    if threads is not None:
-        torch.set_num_threads(int(threads))
-    return torch.get_num_threads()
 
 
 def measure(controller: Controller, queries: int = 300, warmup: int = WARMUP_MIN, seed: int = 0,
