@@ -24,7 +24,6 @@ W_MAX = 1.0          # |omega| chassis limit [rad/s] (our choice; the expert com
 CMD_LIMITS = (V_MAX, V_MAX, W_MAX)   # per-axis limits of a body-frame command [v_x, v_y, omega]
 GOAL_TOL = 0.1       # success radius [m]
 TAU_V = 0.1          # first-order velocity time constant of the chassis [s] (our choice)
-MAX_TIME_S = 15.0    # default episode time limit [s]
 
 # --- learning (Sec. III-B, V-A) ------------------------------------------------------------
 GAMMA_SCALE = 10.0   # action amplification before flow matching

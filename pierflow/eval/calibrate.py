@@ -139,10 +139,3 @@ def _cli(args) -> int:
         print(f"note: pierflow.env.protocol.PAPER.max_time_s is {protocols.PAPER.max_time_s} s; "
               "set it to the chosen limit to adopt this calibration")
     return 0
-
-
-def shipped_max_time(path) -> float:
-    """The chosen limit recorded in a calibration JSON (for the consistency test)."""
-    import json
-    return float(json.loads(open(path).read())["chosen_max_time_s"])
-

@@ -32,10 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import DATA_DIR, DT, DUMMY_DIST, OBS_DIM, R_ROB, REPO_DIR, SELECT_MARGIN, V_MAX, W_MAX, K
+from ..config import DT, DUMMY_DIST, OBS_DIM, R_ROB, REPO_DIR, SELECT_MARGIN, V_MAX, W_MAX, K
 from ..config import E as E_DEFAULT
 from ..config import M as M_DEFAULT
 from ..errors import PierflowError
+from ..expert.dataset import SAMPLE
 from ..io import atomic_path, atomic_write_json
 from ..registry import REGISTRY, UnknownControllerError, load_controller
 
@@ -44,7 +45,7 @@ FILES = {"fp32": "decision_fp32.onnx", "int8": "decision_int8.onnx"}
 CONTRACT = "contract.json"
 CONTRACT_VERSION = 1
 CHECK_N = 256
-SAMPLE_DATASET = DATA_DIR / "sample_dataset.npz"
+SAMPLE_DATASET = SAMPLE            # the shipped sample dataset (pierflow.expert.dataset)
 
 
 class ExportError(PierflowError):

@@ -25,16 +25,16 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..config import DATA_DIR, GAMMA_SCALE, V_MAX, W_MAX, E, H
+from ..config import CHECKPOINT_DIR, CMD_LIMITS, GAMMA_SCALE, E, H
 from ..env.controller import Controller, Plan, View
 from . import ort_backend
 from .networks import ConditionalMLP, PolicyModel, load_checkpoint
 
-LIMITS = np.array([V_MAX, V_MAX, W_MAX], dtype=np.float32)
+LIMITS = np.array(CMD_LIMITS, dtype=np.float32)
 
 
 def default_checkpoint(name: str):
-    return DATA_DIR / "checkpoints" / name
+    return CHECKPOINT_DIR / name
 
 
 class BCPolicy(PolicyModel):

@@ -70,7 +70,7 @@ import math
 import numpy as np
 import torch
 
-from ..config import CHUNK_DIM, V_MAX, W_MAX, E, H
+from ..config import CHUNK_DIM, CMD_LIMITS, V_MAX, W_MAX, E, H
 from ..env.controller import Controller, Plan, View
 from . import ort_backend
 from .networks import ConditionalMLP, PolicyModel, load_checkpoint
@@ -78,7 +78,7 @@ from .networks import ConditionalMLP, PolicyModel, load_checkpoint
 T_TRAIN = 100
 DDPM_STEPS = 100
 DDIM_STEPS = 8
-LIMITS = np.array([V_MAX, V_MAX, W_MAX], dtype=np.float32)
+LIMITS = np.array(CMD_LIMITS, dtype=np.float32)
 DIFFUSION_SCALE = 1.0     # the data scale s of the diffusion space (see the module docstring)
 
 

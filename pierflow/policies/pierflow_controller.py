@@ -32,7 +32,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..config import DATA_DIR, DT
+from ..config import CHECKPOINT_DIR, DT
 from ..config import E as E_DEFAULT
 from ..config import M as M_DEFAULT
 from ..env.controller import Controller, Plan, View
@@ -43,8 +43,8 @@ from .selector import feasibility_cost, feasibility_cost_single
 
 BACKENDS = ort_backend.BACKENDS                 # the names every learned controller takes
 DEFAULT_BACKEND = ort_backend.DEFAULT_BACKEND   # what "auto" picks when onnxruntime is installed
-CHECKPOINTS = {"pierflow": DATA_DIR / "checkpoints" / "pierflow",
-               "pierflow-action-only": DATA_DIR / "checkpoints" / "pierflow-action-only"}
+CHECKPOINTS = {"pierflow": CHECKPOINT_DIR / "pierflow",
+               "pierflow-action-only": CHECKPOINT_DIR / "pierflow-action-only"}
 
 
 class PierFlowController(Controller):

@@ -58,7 +58,7 @@ def closed_loop(model, cases: int = 200, start: int = 0, protocol=None) -> dict:
     from ..env.sim import run_batch
     if cases < 1:
         return {}
-    with torch_threads(torch.get_num_threads()), torch.inference_mode():
+    with torch_threads(None), torch.inference_mode():      # the controller's own count, restored after
         res = run_batch(suite("val", cases, start, protocol=protocol), controller_for(model), protocol=protocol)
     n = len(res)
     rate = {o: sum(r.outcome == o for r in res) / n for o in ("success", "collision", "timeout")}
