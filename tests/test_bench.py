@@ -186,34 +186,50 @@ def test_scenario_file_and_merge(tmp_path):
 
 
 def test_reproduce_builds_once_and_rebuilds_only_what_changed(tmp_path):
-    """The whole pipeline at toy size: collect -> train x4 -> bench -> ablate -> report;
-    a rerun skips every step, a changed ablation setting rebuilds the ablation only."""
+    """The whole pipeline at toy size: collect -> train x4 -> a bench step per row -> Table II ->
+    ablate -> deploy -> report; a rerun skips every step, a changed ablation setting rebuilds the
+    ablation only, and --ship copies the outputs with a manifest whose hashes check."""
     from pierflow import reproduce
-    tiny = {"rollouts": 2, "epochs": 1, "batch_size": 64, "controllers": ["cbf", "bc", "pierflow"],
-            "episodes": 2, "latency_queries": 0, "ablate_episodes": 2, "steps": [1, 2], "candidates": [1, 2]}
+    from pierflow.reproduce import manifest
+    tiny = {"rollouts": 2, "epochs": 1, "ddpm_epochs": 1, "batch_size": 64, "controllers": ["cbf", "bc", "pierflow"],
+            "episodes": 2, "latency_queries": 0, "ablate_episodes": 2, "steps": [1, 2], "candidates": [1, 2],
+            "deploy_controllers": ["pierflow"]}
     logs = []
     rec = reproduce.run("quick", root=tmp_path, overrides=tiny, log=logs.append)
-    assert set(rec) == {"collect", "train-pierflow", "train-pierflow-action-only", "train-bc", "train-ddpm",
-                        "bench", "ablate"}
-    doc = bench.load_results(rec["bench"]["outputs"]["results"])
+    assert set(rec) == {"collect", "dataset-info", "train-pierflow", "bench-pierflow", "train-bc", "bench-bc",
+                        "train-pierflow-action-only", "train-ddpm", "bench-cbf", "table", "ablate", "deploy"}
+    doc = bench.load_results(rec["table"]["outputs"]["results"])
     assert set(doc["controllers"]) == {"cbf", "bc", "pierflow"} and len(doc["episodes"]) == 6
+    assert rec["bench-pierflow"]["config"]["model"] == rec["train-pierflow"]["hash"]
     abl = json.loads(open(rec["ablate"]["outputs"]["results"]).read())
     assert [r["k"] for r in abl["steps"]] == [1, 2] and len(abl["physics"]) == 2
+    dep = json.loads(open(rec["deploy"]["outputs"]["results"]).read())
+    assert {r["controller"] for r in dep["rows"]} == {"pierflow"} and len(dep["rows"]) == 4
     assert (tmp_path / "quick.md").exists()
+    assert all(r["command"] and r["machine"]["cores"] for r in rec.values())
     stamps = {k: v["finished"] + v["hash"] for k, v in rec.items()}
 
     logs.clear()
     again = reproduce.run("quick", root=tmp_path, overrides=tiny, log=logs.append)
     assert {k: v["finished"] + v["hash"] for k, v in again.items()} == stamps
-    assert sum("skipped" in m for m in logs) == 7
+    assert sum("skipped" in m for m in logs) == len(rec)
 
     logs.clear()
     changed = reproduce.run("quick", root=tmp_path, overrides=dict(tiny, candidates=[1, 3]), log=logs.append)
     assert [m for m in logs if "building" in m] == [m for m in logs if m.startswith("[ablate] building")]
     assert changed["ablate"]["hash"] != rec["ablate"]["hash"]
-    assert changed["bench"]["hash"] == rec["bench"]["hash"]
+    assert changed["table"]["hash"] == rec["table"]["hash"]
     with pytest.raises(reproduce.ReproduceError):
         reproduce.run("quick", root=tmp_path, overrides={"bogus": 1})
+
+    out = manifest.ship(rec, "quick", {}, data_dir=tmp_path / "data", log=logs.append)
+    doc = json.loads(out.read_text())
+    shipped = [f["shipped"] for s in doc["steps"] for f in s["files"] if "shipped" in f]
+    assert "data/checkpoints/pierflow.safetensors" in shipped and "data/results/benchmark.json" in shipped
+    assert doc["total_wall_s"] == pytest.approx(sum(r["wall_s"] for r in rec.values()), abs=0.1)
+    assert manifest.check(out, repo=tmp_path) == []
+    (tmp_path / "data/results/benchmark.md").write_text("edited by hand\n")
+    assert manifest.check(out, repo=tmp_path) == ["data/results/benchmark.md (step table)"]
 
 
 def test_shards_join_into_the_full_run():

@@ -33,9 +33,21 @@ def test_architecture_matches_paper():
     assert [l.in_features for l in lins] == [60 + 64 + 24, 1024, 1024, 1024]
     assert lins[-1].out_features == 60
     assert m.config() == {"kind": "pierflow", "lambda_phys": LAMBDA_PHYS, "gamma_scale": GAMMA_SCALE,
-                          "horizon": H, "dt": DT}
+                          "horizon": H, "dt": DT, "tau_zero_frac": 0.0}
     with pytest.raises(ValueError):
         FlowPolicy(kind="bc")
+    with pytest.raises(ValueError):
+        FlowPolicy(tau_zero_frac=1.0)
+
+
+def test_tau_zero_frac_puts_that_share_of_the_batch_at_tau_zero():
+    g = torch.Generator().manual_seed(0)
+    uniform = FlowPolicy().sample_tau(20_000, g)
+    assert float((uniform == 0).float().mean()) == 0.0 and abs(float(uniform.mean()) - 0.5) < 0.01
+    mixed = FlowPolicy(tau_zero_frac=0.3).sample_tau(20_000, torch.Generator().manual_seed(0))
+    assert abs(float((mixed == 0).float().mean()) - 0.3) < 0.01
+    rest = mixed[mixed > 0]
+    assert abs(float(rest.mean()) - 0.5) < 0.01
 
 
 # ------------------------------------------------------------------------------ losses

@@ -150,3 +150,21 @@ def test_init_from_warm_restart_records_totals(toy, tmp_path):
     assert s["history"][0]["train"]["total"] < 1e3
     with pytest.raises(Exception, match="expected 'pierflow'|holds"):
         train("bc", toy, tmp_path / "w3", epochs=1, log=None, progress=False, init_from=tmp_path / "w1")
+
+
+def test_init_from_accepts_the_same_data_from_another_machine_only(toy, tmp_path):
+    """The same collection on another CPU differs in the ninth digit: its bytes (and exact hash)
+    differ, its fingerprint does not; a different dataset is still refused."""
+    train("bc", toy, tmp_path / "w1", epochs=1, batch_size=128, log=None, progress=False)
+    ds = dataset.load(toy)
+    other_cpu = tmp_path / "other_cpu.npz"
+    dataset.save(other_cpu, obs=ds.obs + np.float32(3e-7) * np.sign(ds.obs), actions=ds.actions, state=ds.state,
+                 episode_ends=ds.episode_ends, episode_seed=ds.episode_seed, meta=ds.meta)
+    assert dataset.content_hash(other_cpu) != dataset.content_hash(toy)
+    logs = []
+    train("bc", other_cpu, tmp_path / "w2", epochs=1, batch_size=128, log=logs.append, progress=False,
+          init_from=tmp_path / "w1")
+    assert any("fingerprint matches" in m for m in logs)
+    with pytest.raises(TrainError, match="another dataset"):
+        train("bc", _toy(tmp_path / "other.npz", seed=1), tmp_path / "w3", epochs=1, batch_size=128, log=None,
+              progress=False, init_from=tmp_path / "w1")

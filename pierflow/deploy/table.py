@@ -26,7 +26,7 @@ def run_table(controllers=TABLE_CONTROLLERS, scenarios=tuple(SCENARIOS), latency
     ``runs[(scenario, controller)]`` holds the ``DeployResult``.  A controller that cannot be
     loaded (e.g. its checkpoint is missing) is listed under ``unavailable`` with the reason.
     """
-    rows, runs, unavailable = [], {}, {}
+    rows, runs, unavailable, loaded = [], {}, {}, {}
     for name in controllers:
         try:
             ctrl = load_controller(name) if isinstance(name, str) else name
@@ -35,6 +35,7 @@ def run_table(controllers=TABLE_CONTROLLERS, scenarios=tuple(SCENARIOS), latency
             log(f"  {name}: unavailable ({unavailable[name]})")
             continue
         cname = name if isinstance(name, str) else ctrl.name
+        loaded[cname] = ctrl
         for sname in scenarios:
             t0 = time.perf_counter()
             r = deploy(sname, ctrl, latency=latency, seed=seed, keep_plans=keep_plans,
@@ -44,7 +45,7 @@ def run_table(controllers=TABLE_CONTROLLERS, scenarios=tuple(SCENARIOS), latency
             log(f"  {sname:15s} {cname:9s} {r.outcome:9s} t={r.time_s:5.2f}s path={r.path_m:4.2f}m "
                 f"latency mean={rows[-1]['mean_latency_ms']} max={rows[-1]['max_latency_ms']} ms "
                 f"({time.perf_counter() - t0:.1f} s wall)")
-    return {"rows": rows, "runs": runs, "unavailable": unavailable}
+    return {"rows": rows, "runs": runs, "unavailable": unavailable, "controllers": loaded}
 
 
 def table_markdown(rows, unavailable=None) -> str:
@@ -80,14 +81,15 @@ def write_table(result: dict, out, latency: str, seed: int, html=None, log=print
     if html is not None and runs:
         md = [k for k in runs if k[0] == "multi-dynamic"]
         key = ("multi-dynamic", "pierflow") if ("multi-dynamic", "pierflow") in runs else (md or list(runs))[0]
-        written.append(_write_scene(key[0], key[1], latency, seed, html))
+        ctrl = result.get("controllers", {}).get(key[1], key[1])
+        written.append(_write_scene(key[0], ctrl, key[1], latency, seed, html))
     for p in written:
         log(f"wrote {p}")
     return written
 
 
-def _write_scene(sname, cname, latency, seed, html) -> Path:
-    """Rerun one table entry keeping its plans and write its meshcat scene."""
+def _write_scene(sname, ctrl, cname: str, latency, seed, html) -> Path:
+    """Rerun one table entry (the same controller object) keeping its plans; write its meshcat scene."""
     from . import scene
-    r = deploy(sname, cname, latency=latency, seed=seed, keep_plans=True)
+    r = deploy(sname, ctrl, latency=latency, seed=seed, keep_plans=True, controller_name=cname)
     return scene.write_html(r, scenario(sname), html)

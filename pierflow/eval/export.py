@@ -37,7 +37,7 @@ from ..config import E as E_DEFAULT
 from ..config import M as M_DEFAULT
 from ..errors import PierflowError
 from ..expert.dataset import SAMPLE
-from ..io import atomic_path, atomic_write_json
+from ..io import atomic_path, atomic_write_json, file_sha256
 from ..registry import REGISTRY, UnknownControllerError, load_controller
 
 EXPORTABLE = ("pierflow", "pierflow-fp32", "pierflow-action-only")
@@ -50,14 +50,6 @@ SAMPLE_DATASET = SAMPLE            # the shipped sample dataset (pierflow.expert
 
 class ExportError(PierflowError):
     """An export that cannot be made (controller, output directory, missing packages)."""
-
-
-def _sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _shown(path) -> str:
@@ -209,8 +201,8 @@ def export(out, controller: str = "pierflow", checkpoint=None, M: int = M_DEFAUL
                                     else CHECKPOINTS["pierflow-action-only" if "action-only" in controller
                                                      else "pierflow"])
     cfg = getattr(ctrl, "checkpoint_config", {})
-    ckpt = {"weights": _shown(wpath), "sha256": cfg.get("sha256") or _sha256(wpath),
-            "config": _shown(cpath), "config_sha256": _sha256(cpath), "model": cfg.get("model", {}),
+    ckpt = {"weights": _shown(wpath), "sha256": cfg.get("sha256") or file_sha256(wpath),
+            "config": _shown(cpath), "config_sha256": file_sha256(cpath), "model": cfg.get("model", {}),
             "n_parameters": cfg.get("n_parameters")}
     # self-check against the torch float32 controller before anything is written
     obs = _check_observations(check_n)

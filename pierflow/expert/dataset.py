@@ -208,6 +208,43 @@ def content_hash(path_or_ds) -> str:
     return h.hexdigest()
 
 
+FINGERPRINT_RTOL = 1e-6   # float statistics that agree this closely are the same data
+
+
+def fingerprint(path_or_ds) -> dict:
+    """What identifies a dataset across machines: the exact integer arrays (episode ends and
+    seeds, hashed) and, for each float array, its shape and per-column mean and RMS.
+
+    ``content_hash`` is exact, so the same collection on another CPU, whose solver results differ
+    in the ninth digit, gets another hash; ``same_data`` compares fingerprints within
+    ``FINGERPRINT_RTOL`` instead.
+    """
+    ds = path_or_ds if isinstance(path_or_ds, Dataset) else load(path_or_ds)
+    ints = hashlib.sha256(np.ascontiguousarray(ds.episode_ends, np.int64).tobytes()
+                          + np.ascontiguousarray(ds.episode_seed, np.int64).tobytes()).hexdigest()
+    out = {"episodes_sha256": ints, "floats": {}}
+    for k in ("obs", "actions", "state"):
+        a = np.asarray(getattr(ds, k), np.float64).reshape(len(ds), -1)
+        out["floats"][k] = {"shape": list(np.shape(getattr(ds, k))), "mean": a.mean(0).round(9).tolist(),
+                            "rms": np.sqrt((a * a).mean(0)).round(9).tolist()}
+    return out
+
+
+def same_data(a: dict | None, b: dict | None, rtol: float = FINGERPRINT_RTOL) -> bool:
+    """Whether two ``fingerprint``s describe the same data (``False`` when either is missing)."""
+    if not a or not b or a.get("episodes_sha256") != b.get("episodes_sha256"):
+        return False
+    for k, fa in a["floats"].items():
+        fb = b["floats"].get(k)
+        if fb is None or fa["shape"] != fb["shape"]:
+            return False
+        for stat in ("mean", "rms"):
+            x, y = np.asarray(fa[stat]), np.asarray(fb[stat])
+            if not np.allclose(x, y, rtol=rtol, atol=rtol * (np.abs(y).max() + 1e-12)):
+                return False
+    return True
+
+
 def concatenate(parts, meta=None) -> Dataset:
     """Join datasets episode-wise (in the given order)."""
     parts = list(parts)

@@ -4,7 +4,7 @@ Flow time convention (the paper's): ``tau = 0`` is noise, ``tau = 1`` is data.
 
 * Scaled chunk (Sec. III-A):  ``z_1 = gamma_scale * A`` with ``gamma_scale = 10``; ``A`` is the
   ``H x 3`` expert chunk flattened to 60 numbers.
-* Straight path (Eq. 4):      ``z_tau = (1 - tau) z_0 + tau z_1``,  ``z_0 ~ N(0, I)``, ``tau ~ U(0, 1)``.
+* Straight path (Eq. 4):      ``z_tau = (1 - tau) z_0 + tau z_1``,  ``z_0 ~ N(0, I)``, ``tau ~ U(0, 1)`` (``sample_tau``).
 * Flow matching (Eq. 5):      ``L_flow = E || v_theta(z_tau, tau, S_t) - (z_1 - z_0) ||^2``.
 * Implied endpoint (Eq. 6):   ``z1_hat = z_tau + (1 - tau) v_theta``,  ``A_hat = z1_hat / gamma_scale``.
 * Kinematic rollout (Eq. 7 = Eq. 2, ``pierflow.env.kinematics.rollout``) of ``A_hat`` and of ``A``
@@ -88,10 +88,13 @@ class FlowPolicy(PolicyModel):
     """
 
     def __init__(self, kind: str = "pierflow", lambda_phys: float = LAMBDA_PHYS,
-                 gamma_scale: float = GAMMA_SCALE, horizon: int = H, dt: float = DT):
+                 gamma_scale: float = GAMMA_SCALE, horizon: int = H, dt: float = DT, tau_zero_frac: float = 0.0):
         super().__init__()
         if kind not in FLOW_KINDS:
             raise ValueError(f"FlowPolicy: kind must be one of {FLOW_KINDS}, got {kind!r}")
+        if not 0.0 <= tau_zero_frac < 1.0:
+            raise ValueError(f"FlowPolicy: tau_zero_frac must be in [0, 1), got {tau_zero_frac!r}")
+        self.tau_zero_frac = float(tau_zero_frac)
         self.kind = kind
         self.lambda_phys = float(lambda_phys)
         self.gamma_scale = float(gamma_scale)
@@ -106,7 +109,20 @@ class FlowPolicy(PolicyModel):
 
     def config(self) -> dict:
         return {"kind": self.kind, "lambda_phys": self.lambda_phys, "gamma_scale": self.gamma_scale,
-                "horizon": self.horizon, "dt": self.dt}
+                "horizon": self.horizon, "dt": self.dt, "tau_zero_frac": self.tau_zero_frac}
+
+    def sample_tau(self, B: int, generator=None, device=None) -> torch.Tensor:
+        """The training flow times: ``U(0, 1)`` (Eq. 4), a fraction ``tau_zero_frac`` of them set to 0.
+
+        With ``k = 1`` only ``v_theta(z_0, 0, S_t)`` is ever queried; ``tau_zero_frac > 0`` spends
+        that share of the batch on the one flow time the sampler uses (the paper does not state its
+        distribution of tau; 0 is the uniform one).
+        """
+        tau = torch.rand(B, generator=generator, device=device)
+        if self.tau_zero_frac > 0:
+            zero = torch.rand(B, generator=generator, device=device) < self.tau_zero_frac
+            tau = torch.where(zero, torch.zeros_like(tau), tau)
+        return tau
 
     def velocity(self, obs: torch.Tensor, z: torch.Tensor, tau) -> torch.Tensor:
         """``v_theta(z, tau, S_t)``: obs ``(B, 24)`` raw S_t, z ``(B, 60)``, tau scalar or ``(B,)``."""
@@ -123,7 +139,7 @@ class FlowPolicy(PolicyModel):
         B = obs.shape[0]
         z1 = self.gamma_scale * actions.reshape(B, -1)
         z0 = torch.randn(z1.shape, generator=generator, device=obs.device, dtype=z1.dtype)
-        tau = torch.rand(B, generator=generator, device=obs.device, dtype=z1.dtype)
+        tau = self.sample_tau(B, generator, obs.device).to(z1.dtype)
         z_tau = (1.0 - tau[:, None]) * z0 + tau[:, None] * z1          # Eq. (4)
         v = self.net(obs, z_tau, tau)
         l_flow, l_state = flow_losses(v, z0, z1, tau, actions, self.gamma_scale, self.dt)

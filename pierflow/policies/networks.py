@@ -17,7 +17,6 @@ training summary, and the SHA-256 of the weights file, checked on load).
 """
 from __future__ import annotations
 
-import hashlib
 import importlib
 import math
 from pathlib import Path
@@ -27,7 +26,7 @@ from torch import nn
 
 from ..config import CHUNK_DIM, FOURIER_DIM, HIDDEN, N_HIDDEN_LAYERS, OBS_DIM
 from ..errors import PierflowError
-from ..io import atomic_path, atomic_write_json, read_json
+from ..io import atomic_path, atomic_write_json, file_sha256, read_json
 
 CHECKPOINT_VERSION = 1
 
@@ -155,14 +154,6 @@ def build_model(kind: str, **kwargs) -> PolicyModel:
     return cls(kind=kind, **kwargs) if kind.startswith("pierflow") else cls(**kwargs)
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def checkpoint_paths(path) -> tuple[Path, Path]:
     """``(weights.safetensors, config.json)`` for a checkpoint named with either suffix or none."""
     path = Path(path)
@@ -178,7 +169,7 @@ def save_checkpoint(path, model: PolicyModel, extra: dict | None = None) -> Path
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     with atomic_path(wpath) as tmp:
         save_file(state, str(tmp), metadata={"format_version": str(CHECKPOINT_VERSION)})
-        digest = _sha256(tmp)
+        digest = file_sha256(tmp)
     cfg = {"format_version": CHECKPOINT_VERSION, "model": model.config(), "weights": wpath.name,
            "sha256": digest, "n_parameters": count_parameters(model)}
     cfg.update(extra or {})
@@ -208,7 +199,7 @@ def load_checkpoint(path, expect_kind: str | None = None, device="cpu") -> tuple
     cfg = read_checkpoint_config(path)
     if not wpath.exists():
         raise CheckpointError(f"checkpoint {wpath}: weights file missing")
-    if _sha256(wpath) != cfg.get("sha256"):
+    if file_sha256(wpath) != cfg.get("sha256"):
         raise CheckpointError(f"checkpoint {wpath}: weights do not match the SHA-256 in {cpath.name} "
                               "(truncated or corrupted file)")
     kind = cfg["model"]["kind"]

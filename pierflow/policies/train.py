@@ -196,6 +196,7 @@ class Run:
     device: torch.device
     source: str = ""
     dhash: str = ""
+    fingerprint: dict | None = None
     n_train: int = 0
     n_val: int = 0
     max_batches: int | None = None
@@ -223,6 +224,7 @@ def _prepare(run: Run, data_path, model_kwargs, init_from, log):
     """Data split, a fresh model with its normaliser fitted on the training split, warm start."""
     from ..expert import dataset as ds_mod
     ds, run.source, run.dhash = load_data(data_path)
+    run.fingerprint = ds_mod.fingerprint(ds)
     train_idx, val_idx = (np.asarray(i) for i in ds_mod.split(ds, val_frac=VAL_FRAC, seed=SPLIT_SEED))
     if len(train_idx) == 0 or len(val_idx) == 0:
         raise TrainError(f"dataset {run.source}: too few episodes for a {1 - VAL_FRAC:.0%}/{VAL_FRAC:.0%} split")
@@ -244,8 +246,12 @@ def _warm_start(model, run: Run, init_from, log) -> dict:
     """Load an earlier checkpoint's weights; returns the record of the runs before."""
     from .networks import load_checkpoint
     init_model, init_cfg = load_checkpoint(init_from, expect_kind=run.kind)
-    if init_cfg.get("dataset", {}).get("sha256") != run.dhash:
-        raise TrainError(f"--init-from {init_from}: trained on another dataset")
+    from ..expert.dataset import same_data
+    seen = init_cfg.get("dataset", {})
+    if seen.get("sha256") != run.dhash:
+        if not same_data(seen.get("fingerprint"), run.fingerprint):
+            raise TrainError(f"--init-from {init_from}: trained on another dataset")
+        log(f"--init-from {init_from}: the dataset's bytes differ (another machine) but its fingerprint matches")
     model.load_state_dict(init_model.state_dict())
     prev_tr = init_cfg.get("training", {})
     previous = {"checkpoint": str(init_from), "epochs": prev_tr.get("epochs_total", prev_tr.get("epochs_done")),
@@ -478,7 +484,8 @@ def _extra(run: Run, prog: Progress, wall: float) -> dict:
     """The ``extra`` block of the checkpoint JSON: where the weights came from."""
     history = prog.history
     best = history[prog.best_epoch - 1] if prog.best_epoch >= 1 else history[-1]
-    return {"dataset": {"source": run.source, "sha256": run.dhash, "n_train": run.n_train, "n_val": run.n_val,
+    return {"dataset": {"source": run.source, "sha256": run.dhash, "fingerprint": run.fingerprint,
+                        "n_train": run.n_train, "n_val": run.n_val,
                         "split": {"by": "episode", "val_frac": VAL_FRAC, "seed": SPLIT_SEED}},
             "normalization": {"source": "training split", "n": run.n_train},
             "training": {"kind": run.kind, "epochs_done": len(history), "epochs_planned": run.epochs,
@@ -525,6 +532,9 @@ def add_cli(sub) -> None:
     p.add_argument("--closed-loop-every", type=int, default=0,
                    help="run the closed-loop score on validation-family cases every N epochs (0: never)")
     p.add_argument("--closed-loop-cases", type=int, default=200, help="validation-family cases of that score")
+    p.add_argument("--tau-zero-frac", type=float, default=None,
+                   help="PIER-Flow only: share of each batch trained at flow time tau = 0, the one k = 1 queries "
+                        "(default 0: tau ~ U(0, 1))")
     p.add_argument("--patience", type=int, default=None, help="stop after N epochs without a better score")
     p.set_defaults(func=_cli)
 
@@ -546,7 +556,20 @@ def _command_line(args, data) -> str:
         cmd += f" --closed-loop-every {args.closed_loop_every} --closed-loop-cases {args.closed_loop_cases}"
     if args.patience:
         cmd += f" --patience {args.patience}"
+    if args.tau_zero_frac is not None:
+        cmd += f" --tau-zero-frac {args.tau_zero_frac:g}"
     return cmd + (" --resume" if args.resume else "")
+
+
+def _model_kwargs(args) -> dict | None:
+    """Model options of the command line (``--tau-zero-frac``: PIER-Flow kinds only)."""
+    if args.tau_zero_frac is None:
+        return None
+    if not args.model.startswith("pierflow"):
+        raise TrainError(f"--tau-zero-frac is an option of the PIER-Flow models, not of {args.model!r}")
+    if not 0.0 <= args.tau_zero_frac < 1.0:
+        raise TrainError(f"--tau-zero-frac must be in [0, 1), got {args.tau_zero_frac:g}")
+    return {"tau_zero_frac": args.tau_zero_frac}
 
 
 def _cli(args) -> int:
@@ -560,7 +583,7 @@ def _cli(args) -> int:
                     time_budget_s=args.time_budget_min * 60 if args.time_budget_min else None,
                     init_from=args.init_from, select=args.select, closed_loop_every=args.closed_loop_every,
                     closed_loop_cases=args.closed_loop_cases, patience=args.patience,
-                    command=_command_line(args, data))
+                    model_kwargs=_model_kwargs(args), command=_command_line(args, data))
     fv = summary["final_val"] or {}
     print(f"{args.model}: {summary['epochs']} epochs in {summary['wall_s']:.0f} s "
           f"({summary['seconds_per_epoch']} s/epoch), final val {_fmt(fv)}; best epoch {summary['best_epoch']} "

@@ -1,0 +1,87 @@
+"""Shipping a full run: its outputs copied into ``data/`` and the manifest that ties them together.
+
+``ship(records)`` copies each step's files to their place in ``data/`` (``SHIPPED``), byte for
+byte and atomically, and writes ``data/results/reproduce_full.json``: for every step its
+stand-alone command, configuration hash, wall time, machine and finish time, and for every file
+its SHA-256 and where it is shipped.  ``check(manifest)`` recomputes the hashes of the shipped
+files and lists those that no longer match (``tests/test_reproduce.py`` runs it).
+"""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from ..config import DATA_DIR, REPO_DIR
+from ..io import atomic_path, atomic_write_json, read_json
+from .steps import ReproduceError, file_sha256
+
+MANIFEST = DATA_DIR / "results" / "reproduce_full.json"
+# step -> {output key: path under data/}; train-<kind> and the deploy files are added below
+SHIPPED = {
+    "dataset-info": {"results": "results/expert_dataset.json"},
+    "table": {"results": "results/benchmark.json", "table": "results/benchmark.md",
+              "figure": "results/success_vs_latency.png"},
+    "latency": {"results": "results/latency.json"},
+    "latency-torch": {"results": "results/latency-torch.json"},
+    "ablate": {"results": "results/ablations.json", "table": "results/ablations.md",
+               "figure": "results/ablations.png"},
+    "deploy": {"results": "results/deploy/table.json", "table": "results/deploy/table.md",
+               "scene": "results/deploy/scene.html", "latency_cdf": "results/deploy/latency_cdf.png",
+               "trajectories": "results/deploy/trajectories.png"},
+}
+for _kind in ("pierflow", "pierflow-action-only", "bc", "ddpm"):
+    SHIPPED[f"train-{_kind}"] = {"weights": f"checkpoints/{_kind}.safetensors", "config": f"checkpoints/{_kind}.json"}
+
+
+def _copy(src: Path, dst: Path) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(dst) as tmp:
+        shutil.copyfile(src, tmp)
+
+
+def _rel(path) -> str:
+    p = Path(path).resolve()
+    return str(p.relative_to(REPO_DIR)) if p.is_relative_to(REPO_DIR) else str(p)
+
+
+def ship(records: dict, profile: str, settings: dict, data_dir: Path = DATA_DIR, log=print) -> Path:
+    """Copy the shipped outputs of ``records`` into ``data_dir`` and write the manifest there."""
+    steps, total = [], 0.0
+    for name, rec in records.items():
+        total += rec["wall_s"]
+        files = []
+        for key, info in (rec.get("files") or {}).items():
+            src = Path(info["path"])
+            if file_sha256(src) != info["sha256"]:
+                raise ReproduceError(f"step {name}: {src} changed after the step finished; rebuild it")
+            entry = {"output": key, "built": _rel(src), "sha256": info["sha256"]}
+            dest = SHIPPED.get(name, {}).get(key)
+            if dest:
+                _copy(src, Path(data_dir) / dest)
+                entry["shipped"] = f"data/{dest}"
+            files.append(entry)
+        steps.append({"step": name, "hash": rec["hash"], "command": rec.get("command", ""),
+                      "wall_s": rec["wall_s"], "finished": rec["finished"], "machine": rec.get("machine"),
+                      "files": files})
+    doc = {"version": 1, "profile": profile, "settings": settings, "total_wall_s": round(total, 1),
+           "total_wall_h": round(total / 3600, 3), "steps": steps,
+           "command": f"python -m pierflow reproduce --profile {profile} --ship"}
+    out = Path(data_dir) / "results" / "reproduce_full.json"
+    atomic_write_json(out, doc)
+    log(f"shipped {sum(1 for s in steps for f in s['files'] if 'shipped' in f)} files into {data_dir}; "
+        f"manifest {out} (total {total / 3600:.2f} h over {len(steps)} steps)")
+    return out
+
+
+def check(manifest=MANIFEST, repo: Path = REPO_DIR) -> list[str]:
+    """The shipped files of a manifest whose bytes no longer have the recorded SHA-256."""
+    doc = read_json(manifest, "reproduce manifest", ReproduceError)
+    bad = []
+    for step in doc["steps"]:
+        for f in step["files"]:
+            if "shipped" in f:
+                p = Path(repo) / f["shipped"]
+                if not p.exists() or file_sha256(p) != f["sha256"]:
+                    bad.append(f"{f['shipped']} (step {step['step']})")
+    return bad
+

@@ -1,0 +1,200 @@
+"""The stages of ``reproduce``: each builds one content-addressed ``Step`` (``steps.py``).
+
+collect -> dataset-info -> train-<model> -> bench-<controller> (one step per Table II row, so the
+rows that learn nothing do not wait for, or rebuild with, the trained models) -> latency (one run
+per backend, every controller side by side) -> table (the rows and the latency joined into
+``benchmark.json``) -> ablate -> deploy.  Every stage returns its step record; the trained ones
+also return ``(checkpoint, step hash)`` for the stages that consume them.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..registry import LEARNED
+from .steps import Step, run_step
+
+# which trained model each learned controller drives
+CHECKPOINT_OF = {"pierflow": "pierflow", "pierflow-fp32": "pierflow", "pierflow-action-only": "pierflow-action-only",
+                 "bc": "bc", "ddpm": "ddpm", "ddim": "ddpm"}
+TORCH_LATENCY = ("bc", "ddpm", "ddim", "pierflow")   # the float32-torch latency run (the int8 one has all)
+
+
+def _ckpt_files(prefix: Path) -> dict:
+    return {"weights": str(prefix.with_suffix(".safetensors")), "config": str(prefix.with_suffix(".json"))}
+
+
+def collect(root, cfg, profile, log) -> tuple[dict, Step]:
+    step = Step(root, "collect", {"rollouts": cfg["rollouts"], "seed": cfg["collect_seed"], "solver": "fatrop",
+                                  "protocol": cfg["protocol"]})
+    step.command = (f"python -m pierflow collect --rollouts {cfg['rollouts']} --workers {cfg['workers']} "
+                    f"--seed {cfg['collect_seed']} --protocol {cfg['protocol']} --out {step.dir}/dataset.npz")
+
+    def work(step):
+        from ..expert.collect import collect as run_collect
+        out = step.dir / "dataset.npz"
+        ds = run_collect(cfg["rollouts"], out, workers=cfg["workers"], seed=cfg["collect_seed"], solver="fatrop",
+                         command=f"pierflow reproduce --profile {profile}", protocol=cfg["protocol"])
+        return {"dataset": str(out), "samples": int(len(ds.obs)), "episodes": int(len(ds.episode_ends)),
+                "rejected": ds.meta.get("rejected") if isinstance(ds.meta, dict) else None}
+
+    return run_step(step, work, log), step
+
+
+def dataset_info(root, data_rec: dict, log) -> dict:
+    dataset = data_rec["outputs"]["dataset"]
+    step = Step(root, "dataset-info", {"data": data_rec["hash"]})
+    step.command = f"python -m pierflow dataset-info {dataset} --out {step.dir}/expert_dataset.json"
+
+    def work(step):
+        from ..expert.dataset import describe
+        from ..io import atomic_write_json
+        info = describe(dataset)
+        info["collect_wall_s"] = data_rec["wall_s"]
+        out = step.dir / "expert_dataset.json"
+        atomic_write_json(out, info)
+        log(f"dataset: {info['samples']:,} samples in {info['episodes']} episodes, sha256 {info['sha256'][:16]}")
+        return {"results": str(out)}
+
+    return run_step(step, work, log)
+
+
+def train(root, cfg, profile, kind: str, data_rec: dict, log) -> dict:
+    """One trained model (``cfg["ddpm_epochs"]`` for DDPM, ``cfg["epochs"]`` for the others)."""
+    dataset = data_rec["outputs"]["dataset"]
+    epochs = cfg["ddpm_epochs"] if kind == "ddpm" else cfg["epochs"]
+    recipe = {"epochs": epochs, "batch_size": cfg["batch_size"], "lr": cfg["lr"], "seed": cfg["train_seed"],
+              "select": cfg["select"], "closed_loop_every": cfg["closed_loop_every"],
+              "closed_loop_cases": cfg["closed_loop_cases"]}
+    model_kwargs = {"tau_zero_frac": cfg["tau_zero_frac"]} if kind.startswith("pierflow") else {}
+    step = Step(root, f"train-{kind}", {"kind": kind, "data": data_rec["hash"], **recipe, **model_kwargs})
+    out = step.dir / kind
+    step.command = (f"python -m pierflow train --model {kind} --data {dataset} --out {out} --epochs {epochs} "
+                    f"--batch-size {cfg['batch_size']} --lr {cfg['lr']:g} --seed {cfg['train_seed']} "
+                    f"--select {cfg['select']} --closed-loop-every {cfg['closed_loop_every']} "
+                    f"--closed-loop-cases {cfg['closed_loop_cases']} --no-progress"
+                    + (f" --tau-zero-frac {cfg['tau_zero_frac']:g}" if model_kwargs else ""))
+
+    def work(step):
+        from ..policies.train import resume_paths
+        from ..policies.train import train as run_train
+        summary = run_train(kind, dataset, out, resume=resume_paths(out)[1].exists(),
+                            command=f"pierflow reproduce --profile {profile}", log=log, progress=False,
+                            model_kwargs=model_kwargs, **recipe)
+        return {"checkpoint": str(out), **_ckpt_files(out), "best_val": summary.get("best_val"),
+                "best_epoch": summary.get("best_epoch"), "epochs": summary.get("epochs"),
+                "seconds_per_epoch": summary.get("seconds_per_epoch")}
+
+    return run_step(step, work, log)
+
+
+def bench_row(root, cfg, name: str, model: tuple | None, log) -> dict:
+    """One Table II row on the profile's evaluation cases; ``model``: ``(checkpoint, step hash)``."""
+    step = Step(root, f"bench-{name}", {"controller": name, "episodes": cfg["episodes"], "seed": cfg["eval_seed"],
+                                        "workers": cfg["workers"], "protocol": cfg["protocol"],
+                                        "model": model[1] if model else None})
+    ck = f" --checkpoint {model[0]}" if model else ""
+    step.command = (f"python -m pierflow bench --controllers {name} --episodes {cfg['episodes']} "
+                    f"--seed {cfg['eval_seed']} --workers {cfg['workers']} --latency-queries 0 "
+                    f"--protocol {cfg['protocol']}{ck} --out {step.dir}/rows.json")
+
+    def work(step):
+        from ..eval import bench
+        from ..io import atomic_write_json
+        scen, source = bench.evaluation_suite(cfg["episodes"], cfg["eval_seed"])
+        kwargs = {name: {"checkpoint": model[0]}} if model else {}
+        doc = bench.run([name], scen, source, workers=cfg["workers"], latency_queries=0, controller_kwargs=kwargs,
+                        log=log, protocol=cfg["protocol"], progress=False)
+        out = step.dir / "rows.json"
+        atomic_write_json(out, bench.check_results(doc), indent=None)
+        return {"results": str(out)}
+
+    return run_step(step, work, log)
+
+
+def latency(root, cfg, names, models: dict, backend: str | None, log) -> dict:
+    """Single-query latency of ``names`` side by side, on one backend (``None``: each default)."""
+    tag = "latency" if backend is None else f"latency-{backend}"
+    step = Step(root, tag, {"controllers": list(names), "queries": cfg["latency_queries"], "backend": backend,
+                            "models": {n: models[CHECKPOINT_OF[n]][1] for n in names if n in CHECKPOINT_OF}})
+    cks = " ".join(f"--checkpoint {n}={models[CHECKPOINT_OF[n]][0]}" for n in names if n in CHECKPOINT_OF)
+    step.command = (f"python -m pierflow latency --controllers {','.join(names)} --queries {cfg['latency_queries']}"
+                    + (f" --backend {backend}" if backend else "") + f" {cks} --out {step.dir}/latency.json")
+
+    def work(step):
+        from ..eval import latency as lat
+        from ..io import atomic_write_json
+        kwargs = {n: {"checkpoint": models[CHECKPOINT_OF[n]][0]} for n in names if n in CHECKPOINT_OF}
+        doc = lat.run(names, queries=cfg["latency_queries"], controller_kwargs=lat.with_backend(kwargs, names, backend),
+                      protocol_name=cfg["protocol"], log=log)
+        out = step.dir / "latency.json"
+        atomic_write_json(out, doc)
+        return {"results": str(out)}
+
+    return run_step(step, work, log)
+
+
+def table(root, rows: dict, latency_rec: dict | None, log) -> dict:
+    """Table II: the per-controller rows joined, with the latency of one side-by-side run."""
+    step = Step(root, "table", {"rows": {n: r["hash"] for n, r in rows.items()},
+                                "latency": latency_rec["hash"] if latency_rec else None})
+    step.command = "bench.merge of the bench-* rows + bench.with_latency of the latency step"
+
+    def work(step):
+        from ..eval import bench
+        from ..io import read_json
+        doc = bench.merge([bench.load_results(r["outputs"]["results"]) for r in rows.values()])
+        if latency_rec:
+            lat_path = latency_rec["outputs"]["results"]
+            doc = bench.with_latency(doc, read_json(lat_path, "latency results"), source="latency.json")
+        paths = {"results": step.dir / "benchmark.json", "table": step.dir / "benchmark.md",
+                 "figure": step.dir / "success_vs_latency.png"}
+        bench.write_outputs(bench.check_results(doc), paths["results"], paths["table"], paths["figure"], log=log)
+        return {k: str(v) for k, v in paths.items()}
+
+    return run_step(step, work, log)
+
+
+def ablate(root, cfg, models: dict, log) -> dict:
+    twins = ("pierflow", "pierflow-action-only")
+    step = Step(root, "ablate", {"episodes": cfg["ablate_episodes"], "seed": cfg["eval_seed"],
+                                 "steps": list(cfg["steps"]), "candidates": list(cfg["candidates"]),
+                                 "latency_queries": cfg["latency_queries"], "protocol": cfg["protocol"],
+                                 "models": {m: models[m][1] for m in twins}})
+    step.command = (f"python -m pierflow ablate --episodes {cfg['ablate_episodes']} --seed {cfg['eval_seed']} "
+                    f"--steps {','.join(map(str, cfg['steps']))} --candidates {','.join(map(str, cfg['candidates']))} "
+                    f"--protocol {cfg['protocol']} --out {step.dir}/ablations.json")
+
+    def work(step):
+        from ..eval import ablate as run_ablate
+        from ..eval import bench
+        scen, source = bench.evaluation_suite(cfg["ablate_episodes"], cfg["eval_seed"])
+        doc = run_ablate.run(scen, source, steps=cfg["steps"], candidates=cfg["candidates"],
+                             checkpoints={m: models[m][0] for m in twins},
+                             latency_queries=cfg["latency_queries"], log=log, protocol=cfg["protocol"])
+        paths = {"results": step.dir / "ablations.json", "table": step.dir / "ablations.md",
+                 "figure": step.dir / "ablations.png"}
+        run_ablate.write_outputs(doc, paths["results"], paths["table"], paths["figure"], log=log)
+        return {k: str(v) for k, v in paths.items()}
+
+    return run_step(step, work, log)
+
+
+def deploy(root, cfg, models: dict, log) -> dict:
+    """The Table III analogue (edge latency model) with the run's own checkpoints, and its scene."""
+    names = list(cfg["deploy_controllers"])
+    step = Step(root, "deploy", {"controllers": names, "latency": "edge", "seed": 0,
+                                 "models": {n: models[CHECKPOINT_OF[n]][1] for n in names if n in CHECKPOINT_OF}})
+    step.command = (f"python -m pierflow deploy --all --controllers {','.join(names)} "
+                    f"--out {step.dir}/table.json --html {step.dir}/scene.html")
+
+    def work(step):
+        from ..deploy.table import run_table, write_table
+        from ..registry import load_controller
+        ctrls = [load_controller(n, checkpoint=models[CHECKPOINT_OF[n]][0]) if n in LEARNED else n for n in names]
+        res = run_table(ctrls, latency="edge", seed=0, log=log)
+        out = step.dir / "table.json"
+        write_table(res, out, "edge", 0, html=step.dir / "scene.html", log=log)
+        return {"results": str(out), "table": str(out.with_suffix(".md")), "scene": str(step.dir / "scene.html"),
+                "latency_cdf": str(step.dir / "latency_cdf.png"), "trajectories": str(step.dir / "trajectories.png")}
+
+    return run_step(step, work, log)

@@ -1,0 +1,77 @@
+"""Content-addressed pipeline steps: a folder per step, complete once its ``step.json`` exists.
+
+Each step's output lives in ``<root>/<name>-<hash>/`` where ``hash`` digests the step's
+configuration *and the hashes of the steps it consumes*; ``step.json`` is written last,
+atomically, so a folder without it is an interrupted step (collection and training resume from
+their partial files).  A rerun skips complete steps, and a changed setting rebuilds only what
+depends on it.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from pathlib import Path
+
+from ..errors import PierflowError
+from ..io import atomic_write_json, file_sha256, read_json
+
+PIPELINE_VERSION = 2
+
+
+class ReproduceError(PierflowError):
+    """Bad reproduce arguments or an unreadable step record."""
+
+
+def digest(obj) -> str:
+    """A short, stable hash of a JSON-able configuration."""
+    return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:12]
+
+
+class Step:
+    """One content-addressed step: ``root/<name>-<hash>/`` with ``step.json`` once complete.
+
+    ``command`` is the stand-alone command that does the same work (recorded, not run).
+    """
+
+    def __init__(self, root: Path, name: str, config: dict, command: str = ""):
+        self.name = name
+        self.config = dict(config, pipeline_version=PIPELINE_VERSION)
+        self.hash = digest({"step": name, **self.config})
+        self.dir = Path(root) / f"{name}-{self.hash}"
+        self.marker = self.dir / "step.json"
+        self.command = command
+
+    @property
+    def done(self) -> bool:
+        return self.marker.exists()
+
+    def finish(self, outputs: dict, wall_s: float) -> dict:
+        files = {k: {"path": v, "sha256": file_sha256(v)} for k, v in outputs.items()
+                 if isinstance(v, str) and Path(v).is_file()}
+        from ..eval.stats import machine_info
+        m = machine_info()
+        rec = {"step": self.name, "hash": self.hash, "config": self.config, "command": self.command,
+               "outputs": outputs, "files": files, "wall_s": round(wall_s, 2),
+               "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
+               "machine": {k: m.get(k) for k in ("cpu", "cores", "platform", "torch", "cuda") if k in m}}
+        atomic_write_json(self.marker, rec)
+        return rec
+
+    def record(self) -> dict:
+        return read_json(self.marker, "reproduce step record", ReproduceError)
+
+
+def run_step(step: Step, work, log) -> dict:
+    """Run ``work(step) -> outputs`` unless the step is complete; returns its record."""
+    if step.done:
+        rec = step.record()
+        log(f"[{step.name}] up to date ({step.dir}, built in {rec['wall_s']:.0f} s): skipped")
+        return rec
+    step.dir.mkdir(parents=True, exist_ok=True)
+    log(f"[{step.name}] building {step.dir} ...")
+    t0 = time.perf_counter()
+    outputs = work(step)
+    rec = step.finish(outputs, time.perf_counter() - t0)
+    log(f"[{step.name}] done in {rec['wall_s']:.1f} s")
+    return rec

@@ -1,0 +1,27 @@
+"""The shipped artifacts are the outputs of one full pipeline run (issue 13): the manifest's
+hashes match the files in data/, and its steps cover every trained model and result."""
+import json
+
+import pytest
+
+from pierflow.reproduce import manifest
+
+pytestmark = pytest.mark.skipif(not manifest.MANIFEST.exists(),
+                                reason="no full run shipped yet (data/results/reproduce_full.json)")
+
+
+def test_shipped_files_match_the_manifest():
+    assert manifest.check() == []
+
+
+def test_the_manifest_lists_every_step_with_its_command_and_time():
+    doc = json.loads(manifest.MANIFEST.read_text())
+    steps = {s["step"]: s for s in doc["steps"]}
+    for name in ("collect", "train-pierflow", "train-pierflow-action-only", "train-bc", "train-ddpm",
+                 "table", "latency", "ablate", "deploy"):
+        assert name in steps, name
+        assert steps[name]["command"] and steps[name]["wall_s"] > 0 and steps[name]["machine"]["cores"]
+    assert doc["total_wall_s"] == pytest.approx(sum(s["wall_s"] for s in doc["steps"]), abs=1.0)
+    shipped = {f["shipped"] for s in doc["steps"] for f in s["files"] if "shipped" in f}
+    assert {"data/results/benchmark.json", "data/checkpoints/pierflow.safetensors",
+            "data/results/ablations.json"} <= shipped
