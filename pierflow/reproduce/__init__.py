@@ -53,7 +53,7 @@ PROFILES = {
               "protocol": "paper"},
     # the shipped recipe: every model selected by its closed loop on 500 val-family cases every 10 epochs
     "full": {"rollouts": 2000, "collect_seed": 0, "epochs": 100, "ddpm_epochs": 50, **_RECIPE,
-             "select": "closed-loop", "closed_loop_every": 10, "closed_loop_cases": 500, "tau_zero_frac": 0.0,
+             "select": "closed-loop", "closed_loop_every": 10, "closed_loop_cases": 500, "tau_zero_frac": 0.3,
              "controllers": list(TABLE_ROWS), "episodes": 2000, "eval_seed": 0, "latency_queries": 200,
              "ablate_episodes": 2000, **_ABLATE, "deploy_controllers": list(DEPLOY_CONTROLLERS), "workers": 2,
              "protocol": "paper"},
