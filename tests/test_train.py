@@ -1,5 +1,6 @@
 """The generic trainer: split, normaliser, losses per epoch, best checkpoint, resume, CLI, other kinds."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -168,3 +169,16 @@ def test_init_from_accepts_the_same_data_from_another_machine_only(toy, tmp_path
     with pytest.raises(TrainError, match="another dataset"):
         train("bc", _toy(tmp_path / "other.npz", seed=1), tmp_path / "w3", epochs=1, batch_size=128, log=None,
               progress=False, init_from=tmp_path / "w1")
+
+
+def test_a_checkpoint_name_with_a_dot_keeps_it(toy, tmp_path):
+    """`--out pf-p0.3` must not write pf-p0.safetensors (and overwrite the `pf-p0` checkpoint)."""
+    from pierflow.policies.networks import checkpoint_paths
+    assert checkpoint_paths("d/pf-p0.3") == (Path("d/pf-p0.3.safetensors"), Path("d/pf-p0.3.json"))
+    assert checkpoint_paths("d/pf.json") == (Path("d/pf.safetensors"), Path("d/pf.json"))
+    assert resume_paths("d/pf-p0.3")[1] == Path("d/pf-p0.3.resume.json")
+    train("bc", toy, tmp_path / "pf-p0", epochs=1, batch_size=128, log=None, progress=False)
+    before = (tmp_path / "pf-p0.safetensors").read_bytes()
+    train("bc", toy, tmp_path / "pf-p0.3", epochs=1, batch_size=128, seed=1, log=None, progress=False)
+    assert (tmp_path / "pf-p0.safetensors").read_bytes() == before
+    assert (tmp_path / "pf-p0.3.safetensors").exists() and (tmp_path / "pf-p0.3.json").exists()

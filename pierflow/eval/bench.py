@@ -65,12 +65,17 @@ def ids_digest(scenarios) -> str:
     return h.hexdigest()[:16]
 
 
-def evaluation_suite(episodes: int, seed: int = 0):
-    """``episodes`` evaluation-family cases from index ``seed``, and their ``scenarios`` block."""
+def evaluation_suite(episodes: int, seed: int = 0, family: str = "eval"):
+    """``episodes`` cases of ``family`` from index ``seed``, and their ``scenarios`` block.
+
+    ``eval`` is the family Table II reports; ``val`` is the one to choose recipes and settings on.
+    """
     if episodes < 1 or seed < 0:
         raise BenchError("--episodes must be >= 1 and --seed >= 0")
-    scen = suite("eval", episodes, start=seed)
-    return scen, {"source": f"eval family, indices {seed}..{seed + episodes - 1}", "family": "eval",
+    if family not in ("eval", "val"):
+        raise BenchError(f"--family must be eval or val, got {family!r}")
+    scen = suite(family, episodes, start=seed)
+    return scen, {"source": f"{family} family, indices {seed}..{seed + episodes - 1}", "family": family,
                   "start": seed, "count": len(scen), "digest": ids_digest(scen)}
 
 
@@ -471,7 +476,9 @@ def add_cli(sub) -> None:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--episodes", type=int, help="evaluation-family cases")
     src.add_argument("--scenarios", help="a scenario JSON file instead of the family")
-    p.add_argument("--seed", type=int, default=0, help="first evaluation-family index (with --episodes)")
+    p.add_argument("--seed", type=int, default=0, help="first index of the family (with --episodes)")
+    p.add_argument("--family", choices=["eval", "val"], default="eval",
+                   help="eval: the Table II cases; val: the validation family, for choosing settings")
     p.add_argument("--shard", help="run only part i of n of the scenarios (i/n); join with bench-merge")
     p.add_argument("--workers", type=int, default=2, help="processes for MPC / CBF episodes")
     p.add_argument("--batch-size", type=int, default=None, help="lockstep batch (default: all episodes)")
@@ -507,7 +514,7 @@ def _cli(args) -> int:
     if args.scenarios:
         scen, source = file_suite(args.scenarios)
     else:
-        scen, source = evaluation_suite(args.episodes, args.seed)
+        scen, source = evaluation_suite(args.episodes, args.seed, args.family)
     if args.shard:
         scen, source = shard(scen, source, args.shard)
     kwargs = lat.with_backend(lat.parse_checkpoints(args.checkpoint, names), names, args.backend)

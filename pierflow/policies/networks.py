@@ -155,10 +155,13 @@ def build_model(kind: str, **kwargs) -> PolicyModel:
 
 
 def checkpoint_paths(path) -> tuple[Path, Path]:
-    """``(weights.safetensors, config.json)`` for a checkpoint named with either suffix or none."""
+    """``(weights.safetensors, config.json)`` for a checkpoint named with either suffix or none.
+
+    A name with a dot in it (``pf-p0.3``) keeps it: the suffixes are appended, not substituted.
+    """
     path = Path(path)
     stem = path.with_suffix("") if path.suffix in (".safetensors", ".json") else path
-    return stem.with_suffix(".safetensors"), stem.with_suffix(".json")
+    return stem.with_name(stem.name + ".safetensors"), stem.with_name(stem.name + ".json")
 
 
 def save_checkpoint(path, model: PolicyModel, extra: dict | None = None) -> Path:

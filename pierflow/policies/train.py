@@ -104,7 +104,7 @@ def load_data(data):
 
 def resume_paths(out) -> tuple[Path, Path]:
     wpath, _ = checkpoint_paths(out)
-    stem = wpath.with_suffix("")
+    stem = wpath.with_name(wpath.name[:-len(".safetensors")])
     return stem.with_name(stem.name + ".resume.safetensors"), stem.with_name(stem.name + ".resume.json")
 
 

@@ -20,7 +20,9 @@ TORCH_LATENCY = ("bc", "ddpm", "ddim", "pierflow")   # the float32-torch latency
 
 
 def _ckpt_files(prefix: Path) -> dict:
-    return {"weights": str(prefix.with_suffix(".safetensors")), "config": str(prefix.with_suffix(".json"))}
+    from ..policies.networks import checkpoint_paths
+    weights, config = checkpoint_paths(prefix)
+    return {"weights": str(weights), "config": str(config)}
 
 
 def collect(root, cfg, profile, log) -> tuple[dict, Step]:
