@@ -192,14 +192,18 @@ def test_reproduce_builds_once_and_rebuilds_only_what_changed(tmp_path):
     from pierflow import reproduce
     from pierflow.reproduce import manifest
     tiny = {"rollouts": 2, "epochs": 1, "ddpm_epochs": 1, "batch_size": 64, "controllers": ["cbf", "bc", "pierflow"],
-            "episodes": 2, "latency_queries": 0, "ablate_episodes": 2, "steps": [1, 2], "candidates": [1, 2],
+            "episodes": 2, "latency_queries": 2, "ablate_episodes": 2, "steps": [1, 2], "candidates": [1, 2],
             "deploy_controllers": ["pierflow"]}
     logs = []
     rec = reproduce.run("quick", root=tmp_path, overrides=tiny, log=logs.append)
     assert set(rec) == {"collect", "dataset-info", "train-pierflow", "bench-pierflow", "train-bc", "bench-bc",
-                        "train-pierflow-action-only", "train-ddpm", "bench-cbf", "table", "ablate", "deploy"}
+                        "train-pierflow-action-only", "train-ddpm", "bench-cbf", "latency", "latency-torch",
+                        "table", "ablate", "deploy"}
     doc = bench.load_results(rec["table"]["outputs"]["results"])
     assert set(doc["controllers"]) == {"cbf", "bc", "pierflow"} and len(doc["episodes"]) == 6
+    lat = json.loads(open(rec["latency"]["outputs"]["results"]).read())
+    assert doc["controllers"]["pierflow"]["latency_ms"] == lat["controllers"]["pierflow"]["latency_ms"]
+    assert set(json.loads(open(rec["latency-torch"]["outputs"]["results"]).read())["controllers"]) == {"bc", "pierflow"}
     assert rec["bench-pierflow"]["config"]["model"] == rec["train-pierflow"]["hash"]
     abl = json.loads(open(rec["ablate"]["outputs"]["results"]).read())
     assert [r["k"] for r in abl["steps"]] == [1, 2] and len(abl["physics"]) == 2
