@@ -109,6 +109,14 @@ for k, p in paths.items():
 #    $\mathbf v^\star$, and different latents do land in different places) and the **feasibility selector**
 #    keeps a safe one (chapter 06).
 #
+# One consequence for training.  With $k = 1$ the network is only ever asked for
+# $\mathbf v_\theta(\mathbf z_0, 0, \mathbf S_t)$, yet $\tau \sim \mathcal U(0,1)$ spends almost none of the batch
+# near $\tau = 0$ (the paper does not say how it draws $\tau$).  `FlowPolicy(tau_zero_frac=p)` sets a share
+# $p$ of each batch to exactly $\tau = 0$.  The shipped recipe uses $p = 0.3$: two otherwise equal 20-epoch
+# runs, scored on validation-family cases, gave fewer collisions and faster successes with it
+# (data/README.md has the numbers).  Whether it costs the $k > 1$ rows of chapter 09, the only ones that
+# visit the larger $\tau$, is measured there.
+#
 # ## Straighter paths: reflow
 #
 # Rectified flow (Liu et al.) can also be made straight on purpose: integrate the first flow accurately,
