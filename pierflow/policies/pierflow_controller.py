@@ -32,7 +32,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..config import CHECKPOINT_DIR, DT
+from ..config import CHECKPOINT_DIR, DT, SELECT_MARGIN
 from ..config import E as E_DEFAULT
 from ..config import M as M_DEFAULT
 from ..env.controller import Controller, Plan, View
@@ -62,7 +62,7 @@ class PierFlowController(Controller):
 
     def __init__(self, model: FlowPolicy, M: int = M_DEFAULT, k: int = 1, E: int = E_DEFAULT,
                  latent_seed: int = 0, use_selector: bool = True, name: str | None = None,
-                 backend: str = "torch", threads: int | None = 1):
+                 backend: str = "torch", threads: int | None = 1, margin: float = SELECT_MARGIN):
         if M < 1 or k < 1 or E < 1:
             raise ValueError(f"PierFlowController: M, k and E must be >= 1 (got M={M}, k={k}, E={E})")
         self.network = model.cpu().eval()
@@ -70,6 +70,7 @@ class PierFlowController(Controller):
         self.execute_steps = self.E
         self.latent_seed = int(latent_seed)
         self.use_selector = bool(use_selector)
+        self.margin = float(margin)              # the selector's inflated safety margin (Eq. 10)
         if name:
             self.name = name
         ort_backend.resolve(backend, "PierFlowController")   # refuse a bad name before any work
@@ -171,7 +172,7 @@ class PierFlowController(Controller):
         """One decision for an unbatched view: candidates, Eq. (10) costs, the argmin chunk."""
         cand = self._single(view.obs).reshape(self.M, self._H, 3) * self._inv_gamma
         if self.use_selector and self.M > 1:
-            costs = feasibility_cost_single(cand, view.threats, view.obs[3:5], self.E, DT)
+            costs = feasibility_cost_single(cand, view.threats, view.obs[3:5], self.E, DT, self.margin)
             chosen = costs.index(min(costs))
         else:
             costs, chosen = [0.0] * self.M, 0
@@ -182,7 +183,7 @@ class PierFlowController(Controller):
         """Chunks ``(N, H, 3)`` for a batched view: ONE batched forward over N * M rows."""
         cand = self.candidates(view.obs)                                   # (N, M, H, 3)
         if self.use_selector and self.M > 1:
-            chosen = feasibility_cost(cand, view.threats, view.obs[:, 3:5], self.E, DT).argmin(-1)
+            chosen = feasibility_cost(cand, view.threats, view.obs[:, 3:5], self.E, DT, self.margin).argmin(-1)
         else:
             chosen = np.zeros(len(cand), int)
         return cand[np.arange(len(cand)), chosen]
@@ -214,8 +215,9 @@ def make_controller(checkpoint=None, M: int = M_DEFAULT, k: int = 1, E: int = E_
                     use_selector: bool = True, **kw) -> PierFlowController:
     """``load_controller("pierflow")``: the shipped reference policy (or ``checkpoint``).
 
-    Keywords: ``M``, ``k``, ``E``, ``latent_seed``, ``use_selector``, ``backend`` (default ``"auto"``:
-    ``DEFAULT_BACKEND`` when onnxruntime is installed, else torch; see the module docstring), ``name``.
+    Keywords: ``M``, ``k``, ``E``, ``latent_seed``, ``use_selector``, ``margin`` (the selector's,
+    default d_safe), ``backend`` (default ``"auto"``: ``DEFAULT_BACKEND`` when onnxruntime is
+    installed, else torch; see the module docstring), ``name``.
     """
     model, cfg = load_policy(checkpoint, "pierflow")
     kw.setdefault("backend", "auto")
