@@ -252,3 +252,14 @@ def test_shards_join_into_the_full_run():
         bench.merge(parts[:2])                      # a missing shard is refused
     with pytest.raises(bench.BenchError):
         bench.shard(scen, src, "3/3")
+
+
+def test_the_validation_family_is_there_for_choosing_settings():
+    """`bench --family val` runs validation-family cases (where recipes are chosen), never eval ones."""
+    val, src = bench.evaluation_suite(3, seed=5, family="val")
+    ev, _ = bench.evaluation_suite(3, seed=5)
+    assert all(s.id.startswith("val-") for s in val) and all(s.id.startswith("eval-") for s in ev)
+    assert src["family"] == "val"
+    assert src["source"].startswith("val family, indices 5..7")
+    with pytest.raises(bench.BenchError, match="family"):
+        bench.evaluation_suite(3, family="train")
