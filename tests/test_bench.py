@@ -263,3 +263,17 @@ def test_the_validation_family_is_there_for_choosing_settings():
     assert src["source"].startswith("val family, indices 5..7")
     with pytest.raises(bench.BenchError, match="family"):
         bench.evaluation_suite(3, family="train")
+
+
+def test_option_passes_a_keyword_to_one_controller(tmp_path, capsys):
+    from pierflow.cli import main
+    assert bench.parse_options(["pierflow.margin=0.3", "pierflow.name=x"], ["pierflow"]) == \
+        {"pierflow": {"margin": 0.3, "name": "x"}}
+    for bad in ("margin=0.3", "cbf.margin=0.3", "pierflow.margin"):
+        with pytest.raises(bench.BenchError, match="--option"):
+            bench.parse_options([bad], ["pierflow"])
+    out = tmp_path / "r.json"
+    assert main(["bench", "--controllers", "cbf", "--episodes", "2", "--latency-queries", "0", "--workers", "1",
+                 "--option", "cbf.margin=0.05", "--out", str(out), "--no-progress"]) == 0
+    doc = bench.load_results(out)
+    assert doc["controllers"]["cbf"]["controller_kwargs"] == {"margin": "0.05"}

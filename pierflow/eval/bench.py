@@ -487,6 +487,9 @@ def add_cli(sub) -> None:
     p.add_argument("--threads", type=int, default=1,
                    help="torch threads for the batched evaluation (0: torch's default)")
     p.add_argument("--checkpoint", action="append", help="NAME=PATH (repeatable) or PATH for one controller")
+    p.add_argument("--option", action="append", metavar="NAME.KEY=VALUE",
+                   help="a keyword for one controller, e.g. pierflow.margin=0.3 or pierflow.M=4 (repeatable; "
+                        "VALUE is read as JSON, else kept as text)")
     lat.add_backend_argument(p)
     p.add_argument("--out", required=True, help="results JSON")
     p.add_argument("--md", help="also write the markdown table here")
@@ -518,11 +521,31 @@ def _cli(args) -> int:
     if args.shard:
         scen, source = shard(scen, source, args.shard)
     kwargs = lat.with_backend(lat.parse_checkpoints(args.checkpoint, names), names, args.backend)
+    for name, opts in parse_options(args.option, names).items():
+        kwargs.setdefault(name, {}).update(opts)
     doc = run(names, scen, source, workers=args.workers, latency_queries=args.latency_queries,
               controller_kwargs=kwargs, batch_size=args.batch_size, threads=args.threads or None,
               progress=not args.no_progress, protocol=args.protocol)
     write_outputs(check_results(doc), args.out, args.md, args.figure)
     return 0
+
+
+def parse_options(items, names) -> dict:
+    """``["pierflow.margin=0.3"]`` -> ``{"pierflow": {"margin": 0.3}}``; a name not in ``names`` is refused."""
+    out: dict = {}
+    for item in items or []:
+        head, eq, text = item.partition("=")
+        name, dot, key = head.rpartition(".")
+        if not (eq and dot and name and key):
+            raise BenchError(f"--option {item!r}: write NAME.KEY=VALUE, e.g. pierflow.margin=0.3")
+        if name not in names:
+            raise BenchError(f"--option {item!r}: {name!r} is not one of --controllers ({', '.join(names)})")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        out.setdefault(name, {})[key] = value
+    return out
 
 
 def _cli_merge(args) -> int:
