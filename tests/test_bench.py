@@ -1,5 +1,6 @@
 """The benchmark: outcome accounting, metrics, batched == sequential, results schema, bad files."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -234,6 +235,12 @@ def test_reproduce_builds_once_and_rebuilds_only_what_changed(tmp_path):
     assert manifest.check(out, repo=tmp_path) == []
     (tmp_path / "data/results/benchmark.md").write_text("edited by hand\n")
     assert manifest.check(out, repo=tmp_path) == ["data/results/benchmark.md (step table)"]
+    Path(rec["ablate"]["outputs"]["table"]).write_text("edited after the step finished\n")
+    with pytest.raises(reproduce.ReproduceError, match="changed after the step finished"):
+        manifest.ship(rec, "quick", {}, data_dir=tmp_path / "data2", log=logs.append)
+    assert not (tmp_path / "data2").exists()              # refused before anything was copied
+    with pytest.raises(reproduce.ReproduceError, match="--only"):
+        reproduce.run("quick", root=tmp_path, overrides=tiny, only="train", ship=True)
 
 
 def test_shards_join_into_the_full_run():

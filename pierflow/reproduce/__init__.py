@@ -152,6 +152,8 @@ def run(profile: str = DEFAULT_PROFILE, root=None, overrides: dict | None = None
     root = Path(root) if root else RESULTS_DIR / "reproduce"
     root.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
+    if ship and only:
+        raise ReproduceError("--ship ships a whole run: drop --only")
     if cfg.get("shipped"):
         if ship:
             raise ReproduceError("--ship ships a run that trains its models: use --profile full")

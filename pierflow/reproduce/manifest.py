@@ -44,20 +44,26 @@ def _rel(path) -> str:
     return str(p.relative_to(REPO_DIR)) if p.is_relative_to(REPO_DIR) else str(p)
 
 
+def _verified(records: dict) -> None:
+    """Refuse, before anything is copied, a step output whose bytes changed after its step finished."""
+    for name, rec in records.items():
+        for info in (rec.get("files") or {}).values():
+            if file_sha256(info["path"]) != info["sha256"]:
+                raise ReproduceError(f"step {name}: {info['path']} changed after the step finished; rebuild it")
+
+
 def ship(records: dict, profile: str, settings: dict, data_dir: Path = DATA_DIR, log=print) -> Path:
     """Copy the shipped outputs of ``records`` into ``data_dir`` and write the manifest there."""
+    _verified(records)
     steps, total = [], 0.0
     for name, rec in records.items():
         total += rec["wall_s"]
         files = []
         for key, info in (rec.get("files") or {}).items():
-            src = Path(info["path"])
-            if file_sha256(src) != info["sha256"]:
-                raise ReproduceError(f"step {name}: {src} changed after the step finished; rebuild it")
-            entry = {"output": key, "built": _rel(src), "sha256": info["sha256"]}
+            entry = {"output": key, "built": _rel(info["path"]), "sha256": info["sha256"]}
             dest = SHIPPED.get(name, {}).get(key)
             if dest:
-                _copy(src, Path(data_dir) / dest)
+                _copy(Path(info["path"]), Path(data_dir) / dest)
                 entry["shipped"] = f"data/{dest}"
             files.append(entry)
         steps.append({"step": name, "hash": rec["hash"], "command": rec.get("command", ""),
