@@ -131,12 +131,11 @@ def test_onnx_backends_match_torch_chunks(name, backend, tol, ckpts, views):
     assert got.shape == want.shape == (N_VIEWS, 20, 3)
     err = float(np.abs(got - want).max())
     assert err < tol, (name, backend, err)
-    # one-by-one decisions run the same backend: equal to a batch of one; to the big batch within
-    # the tolerance (int8 quantises each call's inputs with that call's range, so a batch of 50 and a
-    # batch of one round differently)
+    # one-by-one decisions run the same backend: equal to a batch of one, and to the rows of the big
+    # batch (int8 quantises each query on its own range, whatever the batch: PerQuerySession)
     one = np.stack([ctrl.plan(v).chunk for v in singles[:10]])
     assert np.allclose(one, np.concatenate([ctrl.plan_batch(_batched([v])) for v in singles[:10]]), atol=1e-6)
-    assert np.allclose(one, got[:10], atol=1e-5 if backend == "onnx" else tol)
+    assert np.allclose(one, got[:10], atol=1e-5 if backend == "onnx" else 1e-6)
     # network_forward (what the latency protocol times) goes through the backend too
     raw_ref, raw = _raw(ref.network_forward(singles[0])), _raw(ctrl.network_forward(singles[0]))
     assert raw.shape == raw_ref.shape == (1, CHUNK_DIM)

@@ -18,8 +18,10 @@ from pierflow.env.sim import BatchSim  # noqa: E402
 from pierflow.policies.flow import latent_bank  # noqa: E402
 
 # int8 against float32 torch, max |difference| of any command of any candidate (m/s or rad/s).
-# Measured: 0.0956 on the 256 observations of the export's own check, 0.0914 on the 400 below,
-# 0.102 over all 9043 observations of data/sample_dataset.npz (mean 0.014; the chassis limits are 1).
+# Measured one query per call: 0.0962 on the 256 observations of the export's own check and on the 400 below
+# (batched calls, before session 5: 0.0956 and 0.0914),
+# and 0.102 over all 9043 observations of data/sample_dataset.npz in one batched call (mean 0.014; the chassis
+# limits are 1).
 INT8_TOL = 0.15
 FP32_TOL = 1e-4
 N_OBS = 400
@@ -72,16 +74,18 @@ def test_candidates_match_torch(exported, reference):
     out, c = exported
     _, obs, ref = reference
     errs = {}
-    for prec in ("fp32", "int8"):
-        got = _session(out, c, prec).run(None, {"obs": obs})[0]
+    for prec in ("fp32", "int8"):       # one query per call, as the contract says (int8 quantises per call)
+        sess = _session(out, c, prec)
+        got = np.concatenate([sess.run(None, {"obs": o[None]})[0] for o in obs])
         assert got.shape == ref.shape == (N_OBS, 2, H, 3)
         errs[prec] = float(np.abs(got - ref).max())
     print(f"max |error| vs torch on {N_OBS} observations: fp32 {errs['fp32']:.2e}, int8 {errs['int8']:.4f}")
     assert errs["fp32"] < FP32_TOL
     assert 0 < errs["int8"] < INT8_TOL
-    # the int8 file is exactly what the controller's default backend runs
+    # the int8 file is exactly what the controller's default backend runs, batched or not
     q = load_controller("pierflow", backend="onnx-int8").candidates(obs)
-    np.testing.assert_allclose(_session(out, c, "int8").run(None, {"obs": obs})[0], q, atol=1e-6)
+    np.testing.assert_allclose(got, q, atol=1e-6)
+    assert "one query (N = 1)" in c["files"]["int8"]["precision"] and c["check"]["queries_per_call"] == 1
 
 
 def robot_side_choice(contract, candidates, threats, ego_v):

@@ -334,3 +334,19 @@ def test_onnx_backends_match_torch():
     err = np.abs(q.candidates(obs) - ref.candidates(obs))
     assert 0 < err.max() < 0.05, err.max()        # int8 is not float32, but close (chassis limits are 1)
     assert np.allclose(q.plan(view).info["candidates"], q.candidates(view.obs[None])[0], atol=1e-6)
+    # int8 quantises each query on its own range: a row of a batch is that query alone, bit for bit
+    alone = np.concatenate([q.candidates(o[None]) for o in obs])
+    assert np.array_equal(q.candidates(obs), alone)
+    bare = q._ort.session.run(None, {"obs": obs})[0] * q._inv_gamma      # one call for the whole batch
+    assert not np.array_equal(bare.reshape(alone.shape), alone)          # would not be
+
+
+@pytest.mark.skipif(not ort_backend.available(), reason="onnxruntime is not installed")
+def test_int8_benchmark_episodes_replay_one_by_one():
+    """The lockstep benchmark of the int8 default makes the decisions of single queries, so an episode
+    replayed alone (chapter 08) has the outcome, time and clearance the benchmark recorded."""
+    ctrl = PierFlowController(_model(), backend="onnx-int8")
+    scen = [sample(i, "eval") for i in range(6)]
+    lock = [r.row("pierflow") for r in run_batch(scen, ctrl)]
+    alone = [run_episode(s, ctrl).row("pierflow") for s in scen]
+    assert lock == alone

@@ -285,7 +285,9 @@ vd.plot_timing(r, 0.0, 3.0, title="10 % frames lost, 20 % plans +300 ms, 5 cm ra
 # observation normalisation (folded into the graph), the latent bank, the output layout
 # ($M$ candidates $\times H \times 3$, in m/s and rad/s), $\gamma_{scale}$, the selector's parameters and the
 # checkpoint's hash.  A robot-side loop needs only those files, ONNX Runtime and the numbers in the
-# contract; below `pierflow.sim` stands in for the robot and its perception.
+# contract; below `pierflow.sim` stands in for the robot and its perception.  The loop calls the int8
+# graph with one observation at a time, as a robot does: the graph quantises each call's activations
+# over its whole input, so the rows of a batched call would share one range and answer differently.
 
 # %%
 import json

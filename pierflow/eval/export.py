@@ -13,7 +13,9 @@ writes three files into ``DIR``:
 Both graphs map raw observations ``obs (N, 24)`` float32 (S_t of Eq. 3, *not* normalised: the
 normalisation is folded into the first layer) to ``candidates (N, M, H, 3)`` float32, the M
 unscaled candidate chunks of body-frame commands ``[v_x, v_y, omega]`` in m/s and rad/s (the
-network's endpoints divided by ``gamma_scale`` inside the graph).  The latent bank is a constant
+network's endpoints divided by ``gamma_scale`` inside the graph).  The int8 graph quantises its
+activations per call over the whole input, so its rows of a batch are not independent: a robot
+(and pierflow, ``ort_backend.PerQuerySession``) calls it with one query, ``N = 1``.  The latent bank is a constant
 of the graph; the feasibility selector (Eq. 10) is not in it: the contract gives its parameters
 and ``pierflow.policies.selector.feasibility_cost`` is the reference.  The export checks itself: the
 contract records the largest difference of each file from the torch float32 controller on
@@ -209,12 +211,12 @@ def export(out, controller: str = "pierflow", checkpoint=None, M: int = M_DEFAUL
     ref = ctrl.candidates(obs)
     check = {"observations": int(len(obs)),
              "source": _shown(SAMPLE_DATASET) if SAMPLE_DATASET.exists() else "eval-family start states",
-             "reference": "load_controller(..., backend='torch').candidates"}
+             "reference": "load_controller(..., backend='torch').candidates", "queries_per_call": 1}
     opts = ort.SessionOptions()
     opts.log_severity_level = 3
     for prec, blob in blobs.items():
         sess = ort.InferenceSession(blob, opts, providers=["CPUExecutionProvider"])
-        got = sess.run(None, {"obs": obs})[0]
+        got = np.concatenate([sess.run(None, {"obs": o[None]})[0] for o in obs])   # one query per call
         check[f"{prec}_max_abs_err"] = float(np.abs(got - ref).max())
     check["reference_max_abs"] = float(np.abs(ref).max())
     # write: old contract away first, the model files, the new contract last
@@ -227,7 +229,10 @@ def export(out, controller: str = "pierflow", checkpoint=None, M: int = M_DEFAUL
             files[prec] = {"path": FILES[prec], "bytes": len(blob), "sha256": hashlib.sha256(blob).hexdigest(),
                            "precision": ("float32" if prec == "fp32" else
                                          "int8 weights of the three large layers (dynamic quantisation, one "
-                                         "scale per matrix); the obs and latent products stay float32")}
+                                         "scale per matrix); the obs and latent products stay float32. The "
+                                         "activations are quantised per call over the whole input: call it "
+                                         "with one query (N = 1) for pierflow's decision, since the rows of a "
+                                         "batch share one range")}
         doc = contract(ctrl, files, model, ckpt, check)
         atomic_write_json(out / CONTRACT, doc)
     except OSError as exc:

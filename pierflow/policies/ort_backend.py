@@ -30,7 +30,8 @@ arithmetic stays in torch).
 **int8** (``quantize_int8``).  The large matrices (for the paper's backbone the three 1024-wide
 layers after the first: 2.16 M of the 2.31 M weights) are stored as int8 with one scale per
 matrix and their inputs quantised per call (ONNX Runtime's dynamic quantisation:
-``MatMulInteger`` with int32 accumulation).  Why: a one-query decision is a few matrix-vector
+``MatMulInteger`` with int32 accumulation), and every call is one query (``PerQuerySession``), so
+a batched benchmark makes the decisions a robot makes one at a time.  Why: a one-query decision is a few matrix-vector
 products per layer, so its time is the time to stream the weights from memory; the float32
 weights (9.2 MB) do not fit this CPU's 8 MB L3 cache, the int8 ones (2.2 MB) do.  The small
 products that see the raw observation, the latents or the concatenated denoiser input (the
@@ -236,11 +237,40 @@ def session(model, precision: str = "fp32", threads: int = 1):
     return ort.InferenceSession(blob, opts, providers=["CPUExecutionProvider"])
 
 
+class PerQuerySession:
+    """An int8 session that runs a batch one query (one row of its input) per call.
+
+    Dynamic quantisation picks one scale per call from the range of the whole input, so in a
+    batched call a query's answer depends on the other queries beside it (measured on the
+    shipped-size PIER-Flow: up to 0.096 m/s apart on chunks of about 0.4 m/s).  A robot decides one
+    query at a time; running each row alone gives every query of a batched benchmark exactly that
+    decision, whatever the batch.  Batches of one pass straight through.
+    """
+
+    def __init__(self, sess):
+        self.session = sess
+
+    def run(self, outputs, feeds: dict) -> list:
+        (name, x), = feeds.items()
+        if len(x) <= 1:
+            return self.session.run(outputs, feeds)
+        parts = [self.session.run(outputs, {name: x[i:i + 1]}) for i in range(len(x))]
+        return [np.concatenate(p) for p in zip(*parts)]
+
+    def __getattr__(self, attr):
+        return getattr(self.session, attr)
+
+
 def backend_session(model, backend: str, threads: int = 1):
-    """The session of ``model`` for a resolved ONNX backend (``"onnx"``: float32, ``"onnx-int8"``: int8)."""
+    """The session of ``model`` for a resolved ONNX backend (``"onnx"``: float32, ``"onnx-int8"``: int8).
+
+    The int8 one is a ``PerQuerySession``: each query of a batch is quantised on its own range.
+    """
     if backend not in ("onnx", "onnx-int8"):
         raise BackendError(f"backend_session: {backend!r} is not an ONNX backend (onnx, onnx-int8)")
-    return session(model, "int8" if backend == "onnx-int8" else "fp32", threads)
+    if backend == "onnx-int8":
+        return PerQuerySession(session(model, "int8", threads))
+    return session(model, "fp32", threads)
 
 
 def mlp_session(layers, backend: str, threads: int = 1, name: str = "mlp"):

@@ -81,7 +81,8 @@ def _bench_shipped(root, cfg, log) -> dict:
     models = {c: _shipped_hash(m) for c, m in stages.CHECKPOINT_OF.items() if c in names}
     step = Step(root, "bench", {"controllers": names, "episodes": cfg["episodes"], "seed": cfg["eval_seed"],
                                 "latency_queries": cfg["latency_queries"], "workers": cfg["workers"],
-                                "protocol": cfg["protocol"], "models": models})
+                                "protocol": cfg["protocol"], "models": models,
+                                "evaluation": stages.EVALUATION_VERSION})
     step.command = (f"python -m pierflow bench --controllers {','.join(names)} --episodes {cfg['episodes']} "
                     f"--seed {cfg['eval_seed']} --protocol {cfg['protocol']} --out {step.dir}/benchmark.json")
 

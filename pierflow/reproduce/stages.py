@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..eval.bench import EVALUATION_VERSION
 from ..registry import LEARNED
 from .steps import Step, run_step
 
@@ -93,7 +94,8 @@ def bench_row(root, cfg, name: str, model: tuple | None, log) -> dict:
     """One Table II row on the profile's evaluation cases; ``model``: ``(checkpoint, step hash)``."""
     step = Step(root, f"bench-{name}", {"controller": name, "episodes": cfg["episodes"], "seed": cfg["eval_seed"],
                                         "workers": cfg["workers"], "protocol": cfg["protocol"],
-                                        "model": model[1] if model else None})
+                                        "model": model[1] if model else None,
+                                        "evaluation": EVALUATION_VERSION})
     ck = f" --checkpoint {model[0]}" if model else ""
     step.command = (f"python -m pierflow bench --controllers {name} --episodes {cfg['episodes']} "
                     f"--seed {cfg['eval_seed']} --workers {cfg['workers']} --latency-queries 0 "
@@ -161,7 +163,7 @@ def ablate(root, cfg, models: dict, log) -> dict:
     step = Step(root, "ablate", {"episodes": cfg["ablate_episodes"], "seed": cfg["eval_seed"],
                                  "steps": list(cfg["steps"]), "candidates": list(cfg["candidates"]),
                                  "latency_queries": cfg["latency_queries"], "protocol": cfg["protocol"],
-                                 "models": {m: models[m][1] for m in twins}})
+                                 "models": {m: models[m][1] for m in twins}, "evaluation": EVALUATION_VERSION})
     step.command = (f"python -m pierflow ablate --episodes {cfg['ablate_episodes']} --seed {cfg['eval_seed']} "
                     f"--steps {','.join(map(str, cfg['steps']))} --candidates {','.join(map(str, cfg['candidates']))} "
                     f"--protocol {cfg['protocol']} --out {step.dir}/ablations.json")
