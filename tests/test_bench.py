@@ -243,6 +243,16 @@ def test_reproduce_builds_once_and_rebuilds_only_what_changed(tmp_path):
         reproduce.run("quick", root=tmp_path, overrides=tiny, only="train", ship=True)
 
 
+def test_a_resumed_step_counts_the_time_of_its_earlier_runs(tmp_path):
+    """A training resumed after an interruption reports the time of all its finished epochs; the
+    step record (and so the manifest's total) keeps that, not only the last run's few seconds."""
+    from pierflow.reproduce.steps import Step, run_step
+    rec = run_step(Step(tmp_path, "train-x", {"a": 1}), lambda step: {"wall_s_all_runs": 500.0}, log=lambda m: None)
+    assert rec["wall_s"] == 500.0
+    quick = run_step(Step(tmp_path, "bench-x", {"a": 1}), lambda step: {}, log=lambda m: None)
+    assert 0 <= quick["wall_s"] < 5
+
+
 def test_shards_join_into_the_full_run():
     scen, src = bench.evaluation_suite(9, seed=2)
     parts = []

@@ -85,7 +85,8 @@ def train(root, cfg, profile, kind: str, data_rec: dict, log) -> dict:
                             model_kwargs=model_kwargs, **recipe)
         return {"checkpoint": str(out), **_ckpt_files(out), "best_val": summary.get("best_val"),
                 "best_epoch": summary.get("best_epoch"), "epochs": summary.get("epochs"),
-                "seconds_per_epoch": summary.get("seconds_per_epoch")}
+                "seconds_per_epoch": summary.get("seconds_per_epoch"),
+                "wall_s_all_runs": summary.get("wall_s")}     # every finished epoch, resumed runs included
 
     return run_step(step, work, log)
 

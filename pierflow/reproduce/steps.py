@@ -63,7 +63,11 @@ class Step:
 
 
 def run_step(step: Step, work, log) -> dict:
-    """Run ``work(step) -> outputs`` unless the step is complete; returns its record."""
+    """Run ``work(step) -> outputs`` unless the step is complete; returns its record.
+
+    The record's ``wall_s`` is this run's time, or, when the work resumed an interrupted one and
+    reports ``wall_s_all_runs`` (training: the time of every finished epoch), that total.
+    """
     if step.done:
         rec = step.record()
         log(f"[{step.name}] up to date ({step.dir}, built in {rec['wall_s']:.0f} s): skipped")
@@ -72,6 +76,6 @@ def run_step(step: Step, work, log) -> dict:
     log(f"[{step.name}] building {step.dir} ...")
     t0 = time.perf_counter()
     outputs = work(step)
-    rec = step.finish(outputs, time.perf_counter() - t0)
+    rec = step.finish(outputs, max(time.perf_counter() - t0, outputs.get("wall_s_all_runs") or 0.0))
     log(f"[{step.name}] done in {rec['wall_s']:.1f} s")
     return rec
