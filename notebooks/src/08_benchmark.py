@@ -158,7 +158,10 @@ viz_bench.figure_benchmark(live);
 #
 # A rate says how often; a picture says why.  We replay failed episodes of one controller (the
 # replays are deterministic: the latent bank of PIER-Flow and the noise bank of the diffusion
-# policies are fixed) and draw them: the robot's path, the obstacles' tracks, the outcome.  Take the
+# policies are fixed) and draw them: the robot's path, the obstacles' tracks, the outcome.  A replay
+# runs one episode alone, the benchmark ran all of them in lockstep; they agree because every
+# decision of the benchmark was a single query (for int8 that needs care: its quantisation range is
+# set per call, so `ort_backend.PerQuerySession` feeds the network one query at a time).  Take the
 # shipped run when it exists, else the live one.
 
 # %%
