@@ -253,6 +253,42 @@ def test_a_resumed_step_counts_the_time_of_its_earlier_runs(tmp_path):
     assert 0 <= quick["wall_s"] < 5
 
 
+def test_a_row_that_learns_nothing_runs_in_parts_and_resumes(tmp_path):
+    """A Table II row of the pipeline runs as saved blocks of cases: the joined rows are those of one
+    whole run, and after an interruption only the missing blocks run again."""
+    from pierflow.reproduce import stages
+    cfg = {"episodes": 4, "eval_seed": 3, "workers": 1, "protocol": "paper"}
+    rec = stages.bench_row(tmp_path, cfg, "cbf", None, log=lambda m: None)
+    parts = sorted((Path(rec["outputs"]["results"]).parent / "parts").iterdir())
+    assert [p.name for p in parts] == [f"part-{i}-of-4.json" for i in range(4)]
+    scen, src = bench.evaluation_suite(4, 3)
+    whole = bench.run(["cbf"], scen, src, workers=1, latency_queries=0, log=None, protocol="paper", progress=False)
+    joined = bench.load_results(rec["outputs"]["results"])
+    assert joined["episodes"] == whole["episodes"]
+    assert joined["controllers"]["cbf"]["success"] == whole["controllers"]["cbf"]["success"]
+    # interrupted: the step never finished and one block is missing
+    Path(rec["outputs"]["results"]).parent.joinpath("step.json").unlink()
+    parts[3].unlink()
+    kept = parts[0].stat().st_mtime_ns
+    again = stages.bench_row(tmp_path, cfg, "cbf", None, log=lambda m: None)
+    assert parts[3].exists() and parts[0].stat().st_mtime_ns == kept
+    assert bench.load_results(again["outputs"]["results"])["episodes"] == whole["episodes"]
+
+
+def test_an_interrupted_ablation_resumes_from_its_finished_variants(tmp_path, monkeypatch):
+    from pierflow.eval import ablate
+    scen, src = bench.evaluation_suite(2, 5)
+    kw = dict(groups=("selector",), latency_queries=0, progress=False, log=None, parts_dir=tmp_path / "parts")
+    first = ablate.run(scen, src, **kw)
+    assert len(list((tmp_path / "parts").iterdir())) == 2             # selector off, selector on
+
+    def not_again(*args, **kwargs):
+        raise AssertionError("a finished variant ran again")
+    monkeypatch.setattr(ablate, "_variant", not_again)
+    again = ablate.run(scen, src, **kw)
+    assert again["selector"] == json.loads(json.dumps(first["selector"]))   # the saved results, as JSON
+
+
 def test_shards_join_into_the_full_run():
     scen, src = bench.evaluation_suite(9, seed=2)
     parts = []

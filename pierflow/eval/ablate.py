@@ -17,13 +17,16 @@ single-query latency protocol (``pierflow.eval.latency``).  Identical variants a
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import time
+from pathlib import Path
 
 from ..config import M as M_REF
 from ..config import quick_or
 from ..env import protocol as protocols
 from ..errors import PierflowError
+from ..io import atomic_write_json, read_json
 from . import bench
 from . import latency as lat
 from .stats import machine_info
@@ -52,12 +55,13 @@ def variants(groups=GROUPS, steps=STEPS, candidates=CANDIDATES):
 
 def run(scenarios, source: dict, groups=GROUPS, steps=STEPS, candidates=CANDIDATES,
         checkpoints: dict | None = None, latency_queries: int | None = None, batch_size: int | None = None,
-        threads: int | None = 1, progress: bool = True, log=print, protocol=None) -> dict:
+        threads: int | None = 1, progress: bool = True, log=print, protocol=None, parts_dir=None) -> dict:
     """Run the ablations on ``scenarios``; returns the ``ablations.json`` document.
 
     ``checkpoints`` maps ``"pierflow"`` / ``"pierflow-action-only"`` to checkpoint paths
     (default: the reference ones in ``data/checkpoints``).  Episodes are scored under
-    ``protocol`` (default ``paper``).
+    ``protocol`` (default ``paper``).  ``parts_dir``: each variant's result is saved there when
+    done and read back on a rerun, so an interrupted ablation resumes from its finished variants.
     """
     proto = protocols.get(protocol)
     scenarios = proto.apply(scenarios)
@@ -78,36 +82,58 @@ def run(scenarios, source: dict, groups=GROUPS, steps=STEPS, candidates=CANDIDAT
                 kw["checkpoint"] = str(checkpoints[name])
             key = json.dumps([name, kw], sort_keys=True)
             if key not in cache:
-                eps, info = bench.evaluate(name, scenarios, controller_kwargs=kw, mode="lockstep",
-                                           batch_size=batch_size, progress=progress, threads=threads,
-                                           protocol=proto)
-                summary = bench.summarize(eps)
-                summary.update(info)
-                if latency_queries:
-                    before = lat.set_threads(None)
-                    ctrl = lat.load(name, **kw)
-                    block = lat.controller_block(ctrl, latency_queries, threads=1)
-                    lat.set_threads(before)
-                    summary["latency_ms"], summary["network_ms"] = block["latency_ms"], block["network_ms"]
-                    ck = getattr(ctrl, "checkpoint_config", None)
-                    if isinstance(ck, dict) and ck.get("sha256"):
-                        summary["weights_sha256"] = ck["sha256"][:12]
-                else:
-                    summary["latency_ms"] = summary["network_ms"] = None
-                summary["failures"] = [r for r in eps if r["outcome"] != "success"]
-                cache[key] = summary
+                cache[key] = _saved(parts_dir, key, lambda: _variant(name, kw, scenarios, proto, latency_queries,
+                                                                     batch_size, progress, threads))
                 if log:
-                    lm = summary["latency_ms"]
-                    lt = f"  latency mean {lm['mean']:.3f} ms" if lm else ""
-                    log(f"{group:>10} | {label:<28}: success {100 * summary['success_rate']:.2f} %  "
-                        f"collision {100 * summary['collision_rate']:.2f} %  timeout "
-                        f"{100 * summary['timeout_rate']:.2f} %{lt}  [{summary['wall_s']:.1f} s]")
+                    _log_row(log, group, label, cache[key])
             rows.append(dict(label=label, controller=name, **extra,
                              **{k: v for k, v in cache[key].items() if k != "failures"},
                              failures=cache[key]["failures"]))
         doc[group] = rows
     doc["wall_s"] = round(time.perf_counter() - t_all, 2)
     return doc
+
+
+def _variant(name, kw, scenarios, proto, latency_queries, batch_size, progress, threads) -> dict:
+    """One variant: its episodes in lockstep, their summary, its single-query latency, its failures."""
+    eps, info = bench.evaluate(name, scenarios, controller_kwargs=kw, mode="lockstep", batch_size=batch_size,
+                               progress=progress, threads=threads, protocol=proto)
+    summary = bench.summarize(eps)
+    summary.update(info)
+    if latency_queries:
+        before = lat.set_threads(None)
+        ctrl = lat.load(name, **kw)
+        block = lat.controller_block(ctrl, latency_queries, threads=1)
+        lat.set_threads(before)
+        summary["latency_ms"], summary["network_ms"] = block["latency_ms"], block["network_ms"]
+        ck = getattr(ctrl, "checkpoint_config", None)
+        if isinstance(ck, dict) and ck.get("sha256"):
+            summary["weights_sha256"] = ck["sha256"][:12]
+    else:
+        summary["latency_ms"] = summary["network_ms"] = None
+    summary["failures"] = [r for r in eps if r["outcome"] != "success"]
+    return summary
+
+
+def _saved(parts_dir, key: str, make) -> dict:
+    """``make()``, or its result saved under ``parts_dir`` by an earlier run (``None``: not saved)."""
+    if parts_dir is None:
+        return make()
+    path = Path(parts_dir) / (hashlib.sha256(key.encode()).hexdigest()[:16] + ".json")
+    if path.exists():
+        return read_json(path, "saved ablation variant")["summary"]
+    summary = make()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(path, {"variant": json.loads(key), "summary": summary}, indent=None)
+    return summary
+
+
+def _log_row(log, group: str, label: str, summary: dict) -> None:
+    lm = summary["latency_ms"]
+    lt = f"  latency mean {lm['mean']:.3f} ms" if lm else ""
+    log(f"{group:>10} | {label:<28}: success {100 * summary['success_rate']:.2f} %  "
+        f"collision {100 * summary['collision_rate']:.2f} %  timeout "
+        f"{100 * summary['timeout_rate']:.2f} %{lt}  [{summary['wall_s']:.1f} s]")
 
 
 def write_outputs(doc, out, md=None, figure=None, log=print) -> None:

@@ -18,6 +18,7 @@ from .steps import Step, run_step
 CHECKPOINT_OF = {"pierflow": "pierflow", "pierflow-fp32": "pierflow", "pierflow-action-only": "pierflow-action-only",
                  "bc": "bc", "ddpm": "ddpm", "ddim": "ddpm"}
 TORCH_LATENCY = ("bc", "ddpm", "ddim", "pierflow")   # the float32-torch latency run (the int8 one has all)
+ROW_PARTS = 8       # a Table II row that may run in parts does, each saved (an MPC row takes ~50 min)
 
 
 def _ckpt_files(prefix: Path) -> dict:
@@ -107,13 +108,45 @@ def bench_row(root, cfg, name: str, model: tuple | None, log) -> dict:
         from ..io import atomic_write_json
         scen, source = bench.evaluation_suite(cfg["episodes"], cfg["eval_seed"])
         kwargs = {name: {"checkpoint": model[0]}} if model else {}
-        doc = bench.run([name], scen, source, workers=cfg["workers"], latency_queries=0, controller_kwargs=kwargs,
-                        log=log, protocol=cfg["protocol"], progress=False)
+
+        def run(sc, src):
+            return bench.run([name], sc, src, workers=cfg["workers"], latency_queries=0, controller_kwargs=kwargs,
+                             log=log, protocol=cfg["protocol"], progress=False)
+
+        doc = _in_parts(step, run, scen, source) if _episode_wise(name, kwargs) else run(scen, source)
         out = step.dir / "rows.json"
         atomic_write_json(out, bench.check_results(doc), indent=None)
         return {"results": str(out)}
 
     return run_step(step, work, log)
+
+
+def _episode_wise(name: str, kwargs: dict) -> bool:
+    """True when an episode's outcome cannot depend on the episodes run beside it, so a row may run
+    in parts: the controllers that learn nothing (one process per episode) and the int8 learned ones
+    (one query per network call, ``ort_backend.PerQuerySession``).  Float32 torch rows run whole:
+    a batched matrix product may round differently from a smaller one."""
+    from ..eval import latency as lat
+    ctrl = lat.load(name, **kwargs.get(name, {}))
+    return not ctrl.learned or getattr(ctrl, "backend", "torch") == "onnx-int8"
+
+
+def _in_parts(step, run, scen, source, parts: int = ROW_PARTS) -> dict:
+    """One row run as ``parts`` blocks of cases, each saved when done (``parts/``), then joined
+    (``bench.merge``): an interrupted row resumes from its finished blocks, with the same rows."""
+    from ..eval import bench
+    from ..io import atomic_write_json
+    n = max(1, min(parts, len(scen)))
+    docs = []
+    for i in range(n):
+        path = step.dir / "parts" / f"part-{i}-of-{n}.json"
+        if path.exists():
+            docs.append(bench.load_results(path))
+            continue
+        path.parent.mkdir(parents=True, exist_ok=True)
+        docs.append(run(*bench.shard(scen, source, f"{i}/{n}")))
+        atomic_write_json(path, docs[-1], indent=None)
+    return bench.merge(docs)
 
 
 def latency(root, cfg, names, models: dict, backend: str | None, log) -> dict:
@@ -175,7 +208,8 @@ def ablate(root, cfg, models: dict, log) -> dict:
         scen, source = bench.evaluation_suite(cfg["ablate_episodes"], cfg["eval_seed"])
         doc = run_ablate.run(scen, source, steps=cfg["steps"], candidates=cfg["candidates"],
                              checkpoints={m: models[m][0] for m in twins},
-                             latency_queries=cfg["latency_queries"], log=log, protocol=cfg["protocol"])
+                             latency_queries=cfg["latency_queries"], log=log, protocol=cfg["protocol"],
+                             parts_dir=step.dir / "parts")      # an interrupted ablation resumes by variant
         paths = {"results": step.dir / "ablations.json", "table": step.dir / "ablations.md",
                  "figure": step.dir / "ablations.png"}
         run_ablate.write_outputs(doc, paths["results"], paths["table"], paths["figure"], log=log)
