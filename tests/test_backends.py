@@ -186,3 +186,22 @@ def test_latency_cli_records_the_backend_of_every_learned_controller(backend, ck
     assert doc["controllers"]["ddim"]["backend"] == backend
     assert "backend" not in doc["controllers"]["goal"]
     assert doc["controllers"]["bc"]["network_ms"]["n"] == 5
+
+
+def test_fresh_noise_diffusion_rows_run_episode_by_episode_and_replay_alone(ckpts):
+    """With fresh noise the batch shares one noise stream, so a row of a lockstep batch is not the
+    decision of that query alone; the benchmark therefore runs DDPM / DDIM episode by episode (the
+    stream restarted per episode), and an episode replayed alone repeats its recorded outcome."""
+    from pierflow.env.scenarios import sample
+    from pierflow.env.sim import run_batch, run_episode
+    from pierflow.eval import bench
+    ctrl = load_controller("ddim", checkpoint=ckpts / "ddpm", backend="torch")
+    assert ctrl.fresh_noise and not ctrl.lockstep_exact
+    assert _load("ddim", ckpts, "torch").lockstep_exact                      # a fixed noise bank is exact
+    scen = [sample(i, "eval") for i in range(3)]
+    kw = {"checkpoint": str(ckpts / "ddpm"), "backend": "torch"}
+    rows, info = bench.evaluate("ddim", scen, workers=1, controller_kwargs=kw, progress=False)
+    assert info["mode"] == bench.NON_LEARNED_MODE                               # episode by episode
+    assert rows == [run_episode(s, ctrl).row("ddim") for s in scen]             # each replays alone
+    lock = [r.row("ddim") for r in run_batch(scen, ctrl)]
+    assert lock != rows                 # what lockstep would have given: other draws of the noise

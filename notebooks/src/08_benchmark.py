@@ -156,13 +156,14 @@ viz_bench.figure_benchmark(live);
 # %% [markdown]
 # ## Looking at the failures
 #
-# A rate says how often; a picture says why.  We replay failed episodes of one controller (the
-# replays are deterministic: the latent bank of PIER-Flow and the noise bank of the diffusion
-# policies are fixed) and draw them: the robot's path, the obstacles' tracks, the outcome.  A replay
-# runs one episode alone, the benchmark ran all of them in lockstep; they agree because every
-# decision of the benchmark was a single query (for int8 that needs care: its quantisation range is
-# set per call, so `ort_backend.PerQuerySession` feeds the network one query at a time).  Take the
-# shipped run when it exists, else the live one.
+# A rate says how often; a picture says why.  We replay failed episodes of one controller and draw
+# them: the robot's path, the obstacles' tracks, the outcome.  A replay runs one episode alone and
+# repeats the recorded outcome, for two reasons.  PIER-Flow's latent bank is fixed, and the
+# benchmark's lockstep batch made every decision as a single query would (for int8 that needs care:
+# its quantisation range is set per call, so `ort_backend.PerQuerySession` feeds the network one
+# query at a time).  DDPM and DDIM draw fresh noise from a seeded stream, which a batch would share,
+# so the benchmark ran them episode by episode with the stream restarted per episode, as a replay
+# does.  Take the shipped run when it exists, else the live one.
 
 # %%
 doc = shipped or live

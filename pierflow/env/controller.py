@@ -82,6 +82,10 @@ class Controller:
     name = "controller"
     learned = False             # learned controllers also implement ``network_forward``
     execute_steps = 1           # commands executed from each chunk before replanning
+    # True when a batched ``plan_batch`` makes, row by row, the decisions of single queries (the
+    # benchmark then runs the learned controller in lockstep); False when a decision depends on the
+    # other rows of its batch (a noise stream shared by the batch): the benchmark runs it episode by episode
+    lockstep_exact = True
 
     def reset(self, scenario=None) -> None:
         """Forget everything about the previous episode (warm starts, memories)."""

@@ -10,7 +10,11 @@ How episodes are run (the outcome does not depend on it; ``tests/test_bench.py``
 * learned controllers (``controller.learned``) step all episodes in lockstep with
   ``sim.run_batch``: one batched network call per planning instant across every episode
   still running.  This is an evaluation speed-up only; their *latency* is the single-query
-  latency protocol of ``pierflow.eval.latency``, measured beside the run.
+  latency protocol of ``pierflow.eval.latency``, measured beside the run.  It needs every row
+  of a batch to get the decision of a single query (``controller.lockstep_exact``; int8 runs
+  one query per call for it, ``ort_backend.PerQuerySession``).  DDPM and DDIM draw fresh noise
+  from one seeded stream per batch, so they run episode by episode like MPC and CBF, the
+  stream restarted at each episode: an episode replayed alone repeats its recorded outcome.
 * MPC and CBF (one optimisation per episode and step) run episode by episode
   (``sim.run_episode``) in ``workers`` parallel processes, each loading its own controller.
 
@@ -188,7 +192,7 @@ def _evaluate(name, scenarios, workers, kwargs, mode, batch_size, progress, prot
     t0 = time.perf_counter()
     if mode == "auto":
         probe = lat.load(name, **kwargs)
-        mode = LEARNED_MODE if probe.learned else NON_LEARNED_MODE
+        mode = LEARNED_MODE if probe.learned and probe.lockstep_exact else NON_LEARNED_MODE
     else:
         probe = None
     bar = _progress_bar(len(scenarios), name, progress)

@@ -340,6 +340,9 @@ class DiffusionController(Controller):
         self.noise_seed = int(noise_seed)
         self.noise = noise_bank(self.steps, noise_seed)
         self.fresh_noise = bool(fresh_noise)       # True: new noise every decision (seeded stream)
+        # one stream for a whole batch: a row's noise depends on the rows beside it, so the
+        # benchmark runs these episode by episode, the stream restarted by each episode's reset
+        self.lockstep_exact = not self.fresh_noise
         self._gen = torch.Generator().manual_seed(self.noise_seed)
         self._inv_scale = 1.0 / model.gamma_scale
         self.requested_backend = backend

@@ -123,12 +123,13 @@ def bench_row(root, cfg, name: str, model: tuple | None, log) -> dict:
 
 def _episode_wise(name: str, kwargs: dict) -> bool:
     """True when an episode's outcome cannot depend on the episodes run beside it, so a row may run
-    in parts: the controllers that learn nothing (one process per episode) and the int8 learned ones
-    (one query per network call, ``ort_backend.PerQuerySession``).  Float32 torch rows run whole:
-    a batched matrix product may round differently from a smaller one."""
+    in parts: the rows run episode by episode (MPC, CBF, the diffusion policies) and the int8
+    lockstep ones (one query per network call, ``ort_backend.PerQuerySession``).  Float32 torch
+    lockstep rows run whole: a batched matrix product may round differently from a smaller one."""
     from ..eval import latency as lat
     ctrl = lat.load(name, **kwargs.get(name, {}))
-    return not ctrl.learned or getattr(ctrl, "backend", "torch") == "onnx-int8"
+    lockstep = ctrl.learned and ctrl.lockstep_exact        # how bench.evaluate runs it
+    return not lockstep or getattr(ctrl, "backend", "torch") == "onnx-int8"
 
 
 def _in_parts(step, run, scen, source, parts: int = ROW_PARTS) -> dict:
