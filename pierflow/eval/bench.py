@@ -52,8 +52,10 @@ SHIPPED = DATA_DIR / "results" / "benchmark.json"        # the reference Table I
 SHIPPED_LENIENT = DATA_DIR / "results" / "benchmark-lenient-15s.json"   # the first run, 15 s limit
 NON_LEARNED_MODE = "parallel"
 LEARNED_MODE = "lockstep"
-# 2: an int8 learned row decides each query on its own quantisation range (ort_backend.PerQuerySession);
-# pipeline steps that run episodes record it, so a change of how episodes are scored rebuilds them
+# 2: an int8 learned row decides each query on its own quantisation range (ort_backend.PerQuerySession),
+# and DDPM / DDIM with fresh noise run episode by episode (Controller.lockstep_exact; no pipeline step of
+# theirs had been built under 2 before that landed).  Pipeline steps that run episodes record it, so a
+# change of how episodes are scored rebuilds them.
 EVALUATION_VERSION = 2
 
 
