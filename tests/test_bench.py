@@ -123,7 +123,9 @@ def test_batched_and_sequential_evaluation_agree(registered):
     seq, _ = bench.evaluate("repulsive", scen, mode="sequential", progress=False)
     par, pinfo = bench.evaluate("repulsive", scen, mode="parallel", workers=2, progress=False)
     assert pinfo["workers"] == 2 and "closed_loop_latency_ms" in pinfo
-    assert lock == seq == par
+    one, oinfo = bench.evaluate("repulsive", scen, mode="parallel", workers=1, progress=False)
+    assert (oinfo["mode"], oinfo["workers"]) == ("sequential", 1)     # what ran, not what was asked
+    assert lock == seq == par == one
     # and in smaller lockstep batches
     small, _ = bench.evaluate("repulsive", scen, mode="lockstep", batch_size=5, progress=False)
     assert small == lock
@@ -251,6 +253,42 @@ def test_a_resumed_step_counts_the_time_of_its_earlier_runs(tmp_path):
     assert rec["wall_s"] == 500.0
     quick = run_step(Step(tmp_path, "bench-x", {"a": 1}), lambda step: {}, log=lambda m: None)
     assert 0 <= quick["wall_s"] < 5
+
+
+def test_step_folders_travel_to_another_checkout_without_their_dataset(tmp_path):
+    """A run's finished step folders are kept between sessions without the 43 MB dataset: a record
+    read in another checkout points at that checkout's files, a missing dataset is rebuilt only
+    when a later step reads it, and --ship records it as not kept but refuses a missing shipped file."""
+    import shutil
+
+    from pierflow.reproduce import manifest
+    from pierflow.reproduce.steps import Step, run_step
+
+    def work(step):
+        (step.dir / "dataset.npz").write_bytes(b"episodes")
+        (step.dir / "ablations.md").write_text("| k |\n")
+        return {"dataset": str(step.dir / "dataset.npz"), "table": str(step.dir / "ablations.md")}
+
+    def not_again(step):
+        raise AssertionError("a complete step ran again")
+    first = run_step(Step(tmp_path / "a", "ablate", {"n": 1}), work, log=lambda m: None)
+    shutil.copytree(tmp_path / "a", tmp_path / "b")
+    moved = Step(tmp_path / "b", "ablate", {"n": 1})
+    rec = moved.record()
+    assert rec["outputs"]["dataset"] == str(moved.dir / "dataset.npz") and rec["finished"] == first["finished"]
+    (moved.dir / "dataset.npz").unlink()
+    assert moved.missing() == ["dataset"]
+    assert run_step(moved, not_again, log=lambda m: None)["finished"] == first["finished"]
+    out = manifest.ship({"ablate": moved.record()}, "quick", {}, data_dir=tmp_path / "data", log=lambda m: None)
+    files = {f["output"]: f for f in json.loads(out.read_text())["steps"][0]["files"]}
+    assert files["dataset"]["kept"] is False and files["dataset"]["sha256"] == first["files"]["dataset"]["sha256"]
+    assert (tmp_path / "data/results/ablations.md").read_text() == "| k |\n"
+    logs = []
+    run_step(moved, work, log=logs.append, need_files=True)
+    assert (moved.dir / "dataset.npz").is_file() and any("rebuilding" in m for m in logs)
+    (moved.dir / "ablations.md").unlink()
+    with pytest.raises(manifest.ReproduceError, match="is not there"):
+        manifest.ship({"ablate": moved.record()}, "quick", {}, data_dir=tmp_path / "data2", log=lambda m: None)
 
 
 def test_a_row_that_learns_nothing_runs_in_parts_and_resumes(tmp_path):

@@ -218,7 +218,7 @@ def _evaluate(name, scenarios, workers, kwargs, mode, batch_size, progress, prot
             plan_ms += r.latency_ms
             if bar:
                 bar.update(1)
-        info["workers"] = 1
+        info.update(mode="sequential", workers=1)       # what ran, also when "parallel" had one worker
     elif mode == "parallel":
         del probe
         ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")

@@ -2,9 +2,9 @@
 
 The pipeline (Sec. V), one content-addressed step each (``steps.py``, ``stages.py``): collect
 expert demonstrations with the MPC -> train PIER-Flow, BC-MLP, the action-only twin and DDPM on
-them -> one benchmark step per Table II row -> the latency of every controller side by side (int8
-default and float32 torch) -> Table II -> the ablations (Fig. 5, Table IV) -> the deployment table
-(Table III analogue) -> a report.  ``--ship`` then copies the outputs into ``data/`` with the
+them, each followed by the Table II rows it drives -> the ablations (Fig. 5, Table IV) -> the
+deployment table (Table III analogue) -> the rows that learn nothing -> the latency of every
+controller side by side (int8 default and float32 torch) -> Table II -> a report.  ``--ship`` then copies the outputs into ``data/`` with the
 manifest ``data/results/reproduce_full.json`` (``manifest.py``).
 
 Each step's output lives in ``results/reproduce/<step>-<hash>/``; the hash digests the step's
@@ -121,9 +121,19 @@ def _trained(root, cfg, profile, data_rec, log, only=None) -> tuple[dict, dict]:
     return records, models
 
 
+def _untrained(root, cfg) -> bool:
+    """True while some model of the run is not trained yet (so the dataset must be on disk)."""
+    data = stages.collect_step(root, cfg)
+    return any(not stages.train_step(root, cfg, k, data.hash, data.dir / "dataset.npz").done for k in MODELS)
+
+
 def _evaluated(root, cfg, models, rows, log) -> dict:
-    """The rows that learn nothing, the latency runs, Table II, the ablations, the deployment."""
-    records = {}
+    """The ablations and the deployment (they drive the trained models, so they run next to the
+    learned rows: the int8 kernels differ between CPUs), then the rows that learn nothing, the
+    latency runs and Table II."""
+    records = {"ablate": stages.ablate(root, cfg, models, log)}
+    if cfg.get("deploy_controllers"):
+        records["deploy"] = stages.deploy(root, cfg, models, log)
     for name in (n for n in cfg["controllers"] if n not in stages.CHECKPOINT_OF):
         rows[name] = records[f"bench-{name}"] = stages.bench_row(root, cfg, name, None, log)
     lat_names = [n for n in cfg["controllers"] if n not in ("mpc-single-start", "cbf-half-margin")]
@@ -134,9 +144,6 @@ def _evaluated(root, cfg, models, rows, log) -> dict:
         if torch_names:
             records["latency-torch"] = stages.latency(root, cfg, torch_names, models, "torch", log)
     records["table"] = stages.table(root, {n: rows[n] for n in cfg["controllers"]}, lat, log)
-    records["ablate"] = stages.ablate(root, cfg, models, log)
-    if cfg.get("deploy_controllers"):
-        records["deploy"] = stages.deploy(root, cfg, models, log)
     return records
 
 
@@ -161,7 +168,7 @@ def run(profile: str = DEFAULT_PROFILE, root=None, overrides: dict | None = None
         records = {"bench": _bench_shipped(root, cfg, log)}
         return _report(root, profile, cfg, records, time.perf_counter() - t_all, log)
     records: dict = {}
-    records["collect"], _ = stages.collect(root, cfg, profile, log)
+    records["collect"], _ = stages.collect(root, cfg, profile, log, need_files=_untrained(root, cfg))
     records["dataset-info"] = stages.dataset_info(root, records["collect"], log)
     trained, models = _trained(root, cfg, profile, records["collect"], log, only)
     records.update(trained)

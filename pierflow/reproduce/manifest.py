@@ -45,9 +45,15 @@ def _rel(path) -> str:
 
 
 def _verified(records: dict) -> None:
-    """Refuse, before anything is copied, a step output whose bytes changed after its step finished."""
+    """Refuse, before anything is copied, a step output whose bytes changed after its step finished,
+    or a shipped one that is gone.  An output that is not shipped and not kept (the dataset, which
+    its step's command rebuilds) stays in the manifest with its recorded hash."""
     for name, rec in records.items():
-        for info in (rec.get("files") or {}).values():
+        for key, info in (rec.get("files") or {}).items():
+            if not Path(info["path"]).is_file():
+                if key in SHIPPED.get(name, {}):
+                    raise ReproduceError(f"step {name}: {info['path']} is not there; rebuild the step")
+                continue
             if file_sha256(info["path"]) != info["sha256"]:
                 raise ReproduceError(f"step {name}: {info['path']} changed after the step finished; rebuild it")
 
@@ -60,7 +66,8 @@ def ship(records: dict, profile: str, settings: dict, data_dir: Path = DATA_DIR,
         total += rec["wall_s"]
         files = []
         for key, info in (rec.get("files") or {}).items():
-            entry = {"output": key, "built": _rel(info["path"]), "sha256": info["sha256"]}
+            entry = {"output": key, "built": _rel(info["path"]), "sha256": info["sha256"],
+                     "kept": Path(info["path"]).is_file()}
             dest = SHIPPED.get(name, {}).get(key)
             if dest:
                 _copy(Path(info["path"]), Path(data_dir) / dest)

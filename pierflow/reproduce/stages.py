@@ -1,9 +1,9 @@
 """The stages of ``reproduce``: each builds one content-addressed ``Step`` (``steps.py``).
 
-collect -> dataset-info -> train-<model> -> bench-<controller> (one step per Table II row, so the
-rows that learn nothing do not wait for, or rebuild with, the trained models) -> latency (one run
-per backend, every controller side by side) -> table (the rows and the latency joined into
-``benchmark.json``) -> ablate -> deploy.  Every stage returns its step record; the trained ones
+collect -> dataset-info -> train-<model> -> bench-<controller> (one step per Table II row, so a
+row is not rebuilt with a model it does not drive) -> ablate -> deploy -> latency (one run per
+backend, every controller side by side) -> table (the rows and the latency joined into
+``benchmark.json``).  Every stage returns its step record; the trained ones
 also return ``(checkpoint, step hash)`` for the stages that consume them.
 """
 from __future__ import annotations
@@ -27,11 +27,18 @@ def _ckpt_files(prefix: Path) -> dict:
     return {"weights": str(weights), "config": str(config)}
 
 
-def collect(root, cfg, profile, log) -> tuple[dict, Step]:
+def collect_step(root, cfg) -> Step:
     step = Step(root, "collect", {"rollouts": cfg["rollouts"], "seed": cfg["collect_seed"], "solver": "fatrop",
                                   "protocol": cfg["protocol"]})
     step.command = (f"python -m pierflow collect --rollouts {cfg['rollouts']} --workers {cfg['workers']} "
                     f"--seed {cfg['collect_seed']} --protocol {cfg['protocol']} --out {step.dir}/dataset.npz")
+    return step
+
+
+def collect(root, cfg, profile, log, need_files: bool = False) -> tuple[dict, Step]:
+    """The expert dataset; ``need_files``: rebuilt when its record is there but the file is not
+    (step folders are kept without their 43 MB dataset) and a training still has to read it."""
+    step = collect_step(root, cfg)
 
     def work(step):
         from ..expert.collect import collect as run_collect
@@ -41,7 +48,7 @@ def collect(root, cfg, profile, log) -> tuple[dict, Step]:
         return {"dataset": str(out), "samples": int(len(ds.obs)), "episodes": int(len(ds.episode_ends)),
                 "rejected": ds.meta.get("rejected") if isinstance(ds.meta, dict) else None}
 
-    return run_step(step, work, log), step
+    return run_step(step, work, log, need_files=need_files), step
 
 
 def dataset_info(root, data_rec: dict, log) -> dict:
@@ -62,21 +69,33 @@ def dataset_info(root, data_rec: dict, log) -> dict:
     return run_step(step, work, log)
 
 
-def train(root, cfg, profile, kind: str, data_rec: dict, log) -> dict:
-    """One trained model (``cfg["ddpm_epochs"]`` for DDPM, ``cfg["epochs"]`` for the others)."""
-    dataset = data_rec["outputs"]["dataset"]
+def train_step(root, cfg, kind: str, data_hash: str, dataset) -> Step:
+    """The step that trains ``kind`` (``cfg["ddpm_epochs"]`` for DDPM, ``cfg["epochs"]`` for the others)."""
     epochs = cfg["ddpm_epochs"] if kind == "ddpm" else cfg["epochs"]
-    recipe = {"epochs": epochs, "batch_size": cfg["batch_size"], "lr": cfg["lr"], "seed": cfg["train_seed"],
-              "select": cfg["select"], "closed_loop_every": cfg["closed_loop_every"],
-              "closed_loop_cases": cfg["closed_loop_cases"]}
-    model_kwargs = {"tau_zero_frac": cfg["tau_zero_frac"]} if kind.startswith("pierflow") else {}
-    step = Step(root, f"train-{kind}", {"kind": kind, "data": data_rec["hash"], **recipe, **model_kwargs})
-    out = step.dir / kind
-    step.command = (f"python -m pierflow train --model {kind} --data {dataset} --out {out} --epochs {epochs} "
-                    f"--batch-size {cfg['batch_size']} --lr {cfg['lr']:g} --seed {cfg['train_seed']} "
+    step = Step(root, f"train-{kind}", {"kind": kind, "data": data_hash, **_recipe(cfg, kind), **_model_kwargs(cfg, kind)})
+    step.command = (f"python -m pierflow train --model {kind} --data {dataset} --out {step.dir / kind} "
+                    f"--epochs {epochs} --batch-size {cfg['batch_size']} --lr {cfg['lr']:g} --seed {cfg['train_seed']} "
                     f"--select {cfg['select']} --closed-loop-every {cfg['closed_loop_every']} "
                     f"--closed-loop-cases {cfg['closed_loop_cases']} --no-progress"
-                    + (f" --tau-zero-frac {cfg['tau_zero_frac']:g}" if model_kwargs else ""))
+                    + (f" --tau-zero-frac {cfg['tau_zero_frac']:g}" if _model_kwargs(cfg, kind) else ""))
+    return step
+
+
+def _recipe(cfg, kind: str) -> dict:
+    return {"epochs": cfg["ddpm_epochs"] if kind == "ddpm" else cfg["epochs"], "batch_size": cfg["batch_size"],
+            "lr": cfg["lr"], "seed": cfg["train_seed"], "select": cfg["select"],
+            "closed_loop_every": cfg["closed_loop_every"], "closed_loop_cases": cfg["closed_loop_cases"]}
+
+
+def _model_kwargs(cfg, kind: str) -> dict:
+    return {"tau_zero_frac": cfg["tau_zero_frac"]} if kind.startswith("pierflow") else {}
+
+
+def train(root, cfg, profile, kind: str, data_rec: dict, log) -> dict:
+    """One trained model on the collected dataset (``train_step``)."""
+    dataset = data_rec["outputs"]["dataset"]
+    step = train_step(root, cfg, kind, data_rec["hash"], dataset)
+    out, recipe, model_kwargs = step.dir / kind, _recipe(cfg, kind), _model_kwargs(cfg, kind)
 
     def work(step):
         from ..policies.train import resume_paths

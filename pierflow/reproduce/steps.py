@@ -46,6 +46,10 @@ class Step:
     def done(self) -> bool:
         return self.marker.exists()
 
+    def missing(self) -> list[str]:
+        """The recorded output files of a complete step that are not on disk (a dataset not kept)."""
+        return [k for k, info in self.record()["files"].items() if not Path(info["path"]).is_file()]
+
     def finish(self, outputs: dict, wall_s: float) -> dict:
         files = {k: {"path": v, "sha256": file_sha256(v)} for k, v in outputs.items()
                  if isinstance(v, str) and Path(v).is_file()}
@@ -59,19 +63,39 @@ class Step:
         return rec
 
     def record(self) -> dict:
-        return read_json(self.marker, "reproduce step record", ReproduceError)
+        """The step's record, its output paths re-rooted on this folder (records travel with a clone)."""
+        return _rerooted(read_json(self.marker, "reproduce step record", ReproduceError), self.dir)
 
 
-def run_step(step: Step, work, log) -> dict:
+def _rerooted(rec: dict, folder: Path) -> dict:
+    """``rec`` with every output path under its step folder moved under ``folder`` (same name), so
+    that a record written in another checkout points at the files of this one."""
+    def move(v):
+        if not isinstance(v, str) or folder.name not in Path(v).parts:
+            return v
+        parts = Path(v).parts
+        return str(folder.joinpath(*parts[parts.index(folder.name) + 1:]))
+    rec["outputs"] = {k: move(v) for k, v in rec.get("outputs", {}).items()}
+    for info in (rec.get("files") or {}).values():
+        info["path"] = move(info["path"])
+    return rec
+
+
+def run_step(step: Step, work, log, need_files: bool = False) -> dict:
     """Run ``work(step) -> outputs`` unless the step is complete; returns its record.
 
     The record's ``wall_s`` is this run's time, or, when the work resumed an interrupted one and
     reports ``wall_s_all_runs`` (training: the time of every finished epoch), that total.
+    ``need_files``: a complete step whose output files are gone (the dataset is not committed with
+    the other step folders) is built again, because a later step reads them.
     """
-    if step.done:
+    if step.done and not (need_files and step.missing()):
         rec = step.record()
         log(f"[{step.name}] up to date ({step.dir}, built in {rec['wall_s']:.0f} s): skipped")
         return rec
+    if step.done:
+        log(f"[{step.name}] complete, but {', '.join(step.missing())} is not on disk and a later step reads it: "
+            "rebuilding")
     step.dir.mkdir(parents=True, exist_ok=True)
     log(f"[{step.name}] building {step.dir} ...")
     t0 = time.perf_counter()
