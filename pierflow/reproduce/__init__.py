@@ -4,8 +4,9 @@ The pipeline (Sec. V), one content-addressed step each (``steps.py``, ``stages.p
 expert demonstrations with the MPC -> train PIER-Flow, BC-MLP, the action-only twin and DDPM on
 them, each followed by the Table II rows it drives -> the ablations (Fig. 5, Table IV) -> the
 deployment table (Table III analogue) -> the rows that learn nothing -> the latency of every
-controller side by side (int8 default and float32 torch) -> Table II -> a report.  ``--ship`` then copies the outputs into ``data/`` with the
-manifest ``data/results/reproduce_full.json`` (``manifest.py``).
+controller side by side (int8 default and float32 torch) -> Table II -> a report.  ``--ship``
+then copies the outputs into ``data/`` with the manifest ``data/results/reproduce_full.json``
+(``manifest.py``).
 
 Each step's output lives in ``results/reproduce/<step>-<hash>/``; the hash digests the step's
 configuration and the hashes of the steps it consumes.  A rerun skips complete steps, resumes

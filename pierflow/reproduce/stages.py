@@ -71,13 +71,13 @@ def dataset_info(root, data_rec: dict, log) -> dict:
 
 def train_step(root, cfg, kind: str, data_hash: str, dataset) -> Step:
     """The step that trains ``kind`` (``cfg["ddpm_epochs"]`` for DDPM, ``cfg["epochs"]`` for the others)."""
-    epochs = cfg["ddpm_epochs"] if kind == "ddpm" else cfg["epochs"]
-    step = Step(root, f"train-{kind}", {"kind": kind, "data": data_hash, **_recipe(cfg, kind), **_model_kwargs(cfg, kind)})
+    recipe, model_kwargs = _recipe(cfg, kind), _model_kwargs(cfg, kind)
+    step = Step(root, f"train-{kind}", {"kind": kind, "data": data_hash, **recipe, **model_kwargs})
     step.command = (f"python -m pierflow train --model {kind} --data {dataset} --out {step.dir / kind} "
-                    f"--epochs {epochs} --batch-size {cfg['batch_size']} --lr {cfg['lr']:g} --seed {cfg['train_seed']} "
+                    f"--epochs {recipe['epochs']} --batch-size {cfg['batch_size']} --lr {cfg['lr']:g} --seed {cfg['train_seed']} "
                     f"--select {cfg['select']} --closed-loop-every {cfg['closed_loop_every']} "
                     f"--closed-loop-cases {cfg['closed_loop_cases']} --no-progress"
-                    + (f" --tau-zero-frac {cfg['tau_zero_frac']:g}" if _model_kwargs(cfg, kind) else ""))
+                    + (f" --tau-zero-frac {cfg['tau_zero_frac']:g}" if model_kwargs else ""))
     return step
 
 
