@@ -201,7 +201,7 @@ def test_fresh_noise_diffusion_rows_run_episode_by_episode_and_replay_alone(ckpt
     scen = [sample(i, "eval") for i in range(3)]
     kw = {"checkpoint": str(ckpts / "ddpm"), "backend": "torch"}
     rows, info = bench.evaluate("ddim", scen, workers=1, controller_kwargs=kw, progress=False)
-    assert info["mode"] == bench.NON_LEARNED_MODE                               # episode by episode
+    assert info["mode"] == "sequential"             # episode by episode (one worker: in this process)
     assert rows == [run_episode(s, ctrl).row("ddim") for s in scen]             # each replays alone
     lock = [r.row("ddim") for r in run_batch(scen, ctrl)]
     assert lock != rows                 # what lockstep would have given: other draws of the noise
