@@ -89,13 +89,13 @@ def run_step(step: Step, work, log, need_files: bool = False) -> dict:
     ``need_files``: a complete step whose output files are gone (the dataset is not committed with
     the other step folders) is built again, because a later step reads them.
     """
-    if step.done and not (need_files and step.missing()):
+    gone = step.missing() if step.done and need_files else []
+    if step.done and not gone:
         rec = step.record()
         log(f"[{step.name}] up to date ({step.dir}, built in {rec['wall_s']:.0f} s): skipped")
         return rec
-    if step.done:
-        log(f"[{step.name}] complete, but {', '.join(step.missing())} is not on disk and a later step reads it: "
-            "rebuilding")
+    if gone:
+        log(f"[{step.name}] complete, but {', '.join(gone)} is not on disk and a later step reads it: rebuilding")
     step.dir.mkdir(parents=True, exist_ok=True)
     log(f"[{step.name}] building {step.dir} ...")
     t0 = time.perf_counter()
