@@ -311,6 +311,9 @@ def test_a_row_that_learns_nothing_runs_in_parts_and_resumes(tmp_path):
     again = stages.bench_row(tmp_path, cfg, "cbf", None, log=lambda m: None)
     assert parts[3].exists() and parts[0].stat().st_mtime_ns == kept
     assert bench.load_results(again["outputs"]["results"])["episodes"] == whole["episodes"]
+    # its recorded time is that of all four blocks, not only of the one that ran again
+    block_s = [bench.load_results(p)["controllers"]["cbf"]["wall_s"] for p in parts]
+    assert again["wall_s"] == pytest.approx(sum(block_s), abs=0.01)
 
 
 def test_an_interrupted_ablation_resumes_from_its_finished_variants(tmp_path, monkeypatch):
@@ -325,6 +328,8 @@ def test_an_interrupted_ablation_resumes_from_its_finished_variants(tmp_path, mo
     monkeypatch.setattr(ablate, "_variant", not_again)
     again = ablate.run(scen, src, **kw)
     assert again["selector"] == json.loads(json.dumps(first["selector"]))   # the saved results, as JSON
+    # the saved variants' time still counts (the pipeline records it as the step's wall time)
+    assert again["variants_wall_s"] == first["variants_wall_s"] > again["wall_s"]
 
 
 def test_shards_join_into_the_full_run():

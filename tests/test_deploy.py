@@ -218,6 +218,20 @@ def test_cli_refuses_bad_input_without_traceback(tmp_path, capsys):
     assert not out.exists()
 
 
+def test_the_table_takes_each_learned_controller_its_weights(tmp_path, capsys):
+    """``deploy --all --checkpoint NAME=PATH`` loads those weights (the full pipeline records such a
+    command); a missing file or a name outside --controllers is refused before any run."""
+    out = tmp_path / "t.json"
+    gone = tmp_path / "no-such-weights"
+    assert main(["deploy", "--all", "--controllers", "goal,pierflow", "--checkpoint", f"pierflow={gone}",
+                 "--out", str(out)]) == 2
+    assert "no-such-weights" in capsys.readouterr().err
+    assert main(["deploy", "--all", "--controllers", "goal,pierflow", "--checkpoint", f"ddim={gone}",
+                 "--out", str(out)]) == 2
+    assert "'ddim' is not one of the controllers (goal, pierflow)" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_table_markdown_and_unavailable_controllers(tmp_path):
     res = table.run_table(["goal", "no-such-controller"], scenarios=["single-static"], latency="live",
                            log=lambda *_: None)

@@ -25,3 +25,20 @@ def test_the_manifest_lists_every_step_with_its_command_and_time():
     shipped = {f["shipped"] for s in doc["steps"] for f in s["files"] if "shipped" in f}
     assert {"data/results/benchmark.json", "data/checkpoints/pierflow.safetensors",
             "data/results/ablations.json"} <= shipped
+
+
+def test_the_manifest_commands_run_from_any_clone():
+    """Each step's command names its files relative to the repository, not the machine that ran it."""
+    doc = json.loads(manifest.MANIFEST.read_text())
+    for step in doc["steps"]:
+        assert "/results/reproduce/" not in step["command"], step["step"]      # relative, as bc=results/...
+
+
+def test_the_shipped_table_is_its_own_episodes():
+    """Every controller's summary in the shipped benchmark.json is what its 2000 episode rows give."""
+    from pierflow.eval import bench
+    doc = bench.load_results(manifest.DATA_DIR / "results" / "benchmark.json")
+    for name, summary in doc["controllers"].items():
+        again = bench.summarize([r for r in doc["episodes"] if r["controller"] == name])
+        assert again == {k: summary[k] for k in again}, name
+    assert doc["controllers"]["pierflow"]["episodes"] == 2000

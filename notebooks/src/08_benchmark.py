@@ -98,17 +98,16 @@ if Path(bench.SHIPPED_LENIENT).exists():
 # %% [markdown]
 # ## The shipped run
 #
-# `data/results/benchmark.json` is the reference run under the `paper` protocol (data/README.md names
-# the commands).  Beside the paper's six rows it has the expert without its multi-start
+# `data/results/benchmark.json` is Table II of the full pipeline run under the `paper` protocol
+# (`python -m pierflow reproduce --profile full`; `data/results/reproduce_full.json` lists its steps).  Beside the paper's six rows it has the expert without its multi-start
 # (`mpc-single-start`, the paper's expert has no such trick) and the first reproduction's CBF with half
 # the margin (`cbf-half-margin`).
 
 # %%
 shipped = bench.load_results(bench.SHIPPED) if Path(bench.SHIPPED).exists() else None
 if shipped is None:
-    print(f"{bench.SHIPPED} is missing: make it with\n  python -m pierflow bench "
-          "--controllers pierflow,mpc,cbf,bc,ddpm,ddim --episodes 2000 --out data/results/benchmark.json "
-          "--md data/results/benchmark.md --figure data/results/success_vs_latency.png")
+    print(f"{bench.SHIPPED} is missing: the full pipeline makes it, with every other shipped file:\n"
+          "  python -m pierflow reproduce --profile full --ship")
 else:
     display(Markdown(viz_bench.markdown_table(shipped)))
 

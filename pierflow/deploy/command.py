@@ -29,7 +29,9 @@ def add_cli(sub) -> None:
     p.add_argument("--faults", default="", help="e.g. lidar-drop=0.2,latency-spike=0.1:300,noise=0.05")
     p.add_argument("--seed", type=int, default=0, help="seed of LiDAR noise, latency draws and faults")
     p.add_argument("--html", help="also write a meshcat scene (static HTML) of the run")
-    p.add_argument("--checkpoint", help="weights for a learned controller (default: the reference file)")
+    p.add_argument("--checkpoint", action="append",
+                   help="weights of a learned controller: PATH, or with --all NAME=PATH (repeatable; "
+                        "default: the reference files)")
     p.add_argument("--all", action="store_true",
                    help="run every scenario for --controllers and write the table, its markdown and figures")
     p.add_argument("--controllers", default=",".join(TABLE_CONTROLLERS), help="with --all (comma separated)")
@@ -41,13 +43,15 @@ def _cli(args) -> int:
     fl = parse_faults(args.faults)     # refuse a bad spec before any work
     if args.all:
         names = parse_names(args.controllers)   # refuses unknown names (a PierflowError)
+        weights = _checkpoints(args.checkpoint, names)
         print(f"deploy --all: {len(SCENARIOS)} scenarios x {len(names)} controllers, latency {args.latency}")
-        res = run_table(names, latency=args.latency, seed=args.seed, faults=fl)
+        res = run_table([_load(n, weights[n]) if n in weights else n for n in names],
+                        latency=args.latency, seed=args.seed, faults=fl)
         write_table(res, args.out, args.latency, args.seed, html=args.html)
         return 0
     if not args.scenario or not args.controller:
         raise DeployError("deploy needs --scenario and --controller (or --all)")
-    ctrl = _load(args.controller, args.checkpoint)
+    ctrl = _load(args.controller, _checkpoints(args.checkpoint, [args.controller]).get(args.controller))
     r = deploy(args.scenario, ctrl, latency=args.latency, faults=fl, seed=args.seed,
                keep_plans=bool(args.html), controller_name=args.controller)
     atomic_write_json(args.out, r.to_json(), indent=None)
@@ -61,6 +65,18 @@ def _cli(args) -> int:
         path = scene.write_html(r, scenario(args.scenario), args.html)
         print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB meshcat scene)")
     return 0
+
+
+def _checkpoints(items, names) -> dict:
+    """``--checkpoint`` values as ``{controller: path}``; a value naming no controller of ``names`` is a
+    ``DeployError``."""
+    from ..errors import PierflowError
+    from ..eval.latency import parse_checkpoints
+    try:
+        found = parse_checkpoints(items, names)
+    except PierflowError as exc:
+        raise DeployError(str(exc)) from None
+    return {n: kw["checkpoint"] for n, kw in found.items()}
 
 
 def _load(name: str, checkpoint: str | None):

@@ -91,11 +91,15 @@ def run(scenarios, source: dict, groups=GROUPS, steps=STEPS, candidates=CANDIDAT
                              failures=cache[key]["failures"]))
         doc[group] = rows
     doc["wall_s"] = round(time.perf_counter() - t_all, 2)
+    # the time of every variant, those an earlier, interrupted run saved included (older saved
+    # variants lack variant_wall_s: their evaluation time stands in)
+    doc["variants_wall_s"] = round(sum(v.get("variant_wall_s", v["wall_s"]) for v in cache.values()), 2)
     return doc
 
 
 def _variant(name, kw, scenarios, proto, latency_queries, batch_size, progress, threads) -> dict:
     """One variant: its episodes in lockstep, their summary, its single-query latency, its failures."""
+    t0 = time.perf_counter()
     eps, info = bench.evaluate(name, scenarios, controller_kwargs=kw, mode="lockstep", batch_size=batch_size,
                                progress=progress, threads=threads, protocol=proto)
     summary = bench.summarize(eps)
@@ -112,6 +116,7 @@ def _variant(name, kw, scenarios, proto, latency_queries, batch_size, progress, 
     else:
         summary["latency_ms"] = summary["network_ms"] = None
     summary["failures"] = [r for r in eps if r["outcome"] != "success"]
+    summary["variant_wall_s"] = round(time.perf_counter() - t0, 2)
     return summary
 
 

@@ -167,6 +167,9 @@ def parse_checkpoints(items, names) -> dict:
             name, path = item.split("=", 1)
         elif len(names) == 1:
             name, path = names[0], item
+        elif "=" in item:
+            raise PierflowError(f"--checkpoint {item!r}: {item.split('=', 1)[0]!r} is not one of the "
+                                f"controllers ({', '.join(names)}); write NAME=PATH")
         else:
             raise PierflowError(f"--checkpoint {item!r}: with several controllers write NAME=PATH")
         out.setdefault(name, {})["checkpoint"] = path

@@ -44,6 +44,12 @@ def _rel(path) -> str:
     return str(p.relative_to(REPO_DIR)) if p.is_relative_to(REPO_DIR) else str(p)
 
 
+def _relative_command(command: str) -> str:
+    """A step's recorded command with this checkout's absolute paths made relative to it, so that it
+    runs as printed from the root of any clone."""
+    return command.replace(f"{REPO_DIR.resolve()}/", "")
+
+
 def _verified(records: dict) -> None:
     """Refuse, before anything is copied, a step output whose bytes changed after its step finished,
     or a shipped one that is gone.  An output that is not shipped and not kept (the dataset, which
@@ -73,7 +79,7 @@ def ship(records: dict, profile: str, settings: dict, data_dir: Path = DATA_DIR,
                 _copy(Path(info["path"]), Path(data_dir) / dest)
                 entry["shipped"] = f"data/{dest}"
             files.append(entry)
-        steps.append({"step": name, "hash": rec["hash"], "command": rec.get("command", ""),
+        steps.append({"step": name, "hash": rec["hash"], "command": _relative_command(rec.get("command", "")),
                       "wall_s": rec["wall_s"], "finished": rec["finished"], "machine": rec.get("machine"),
                       "files": files})
     doc = {"version": 1, "profile": profile, "settings": settings, "total_wall_s": round(total, 1),

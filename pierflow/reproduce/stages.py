@@ -132,10 +132,12 @@ def bench_row(root, cfg, name: str, model: tuple | None, log) -> dict:
             return bench.run([name], sc, src, workers=cfg["workers"], latency_queries=0, controller_kwargs=kwargs,
                              log=log, protocol=cfg["protocol"], progress=False)
 
-        doc = _in_parts(step, run, scen, source) if _episode_wise(name, kwargs) else run(scen, source)
+        in_parts = _episode_wise(name, kwargs)
+        doc = _in_parts(step, run, scen, source) if in_parts else run(scen, source)
         out = step.dir / "rows.json"
         atomic_write_json(out, bench.check_results(doc), indent=None)
-        return {"results": str(out)}
+        # a row resumed from saved parts took the time of all of them (bench.merge sums them)
+        return {"results": str(out), "wall_s_all_runs": doc["controllers"][name]["wall_s"] if in_parts else None}
 
     return run_step(step, work, log)
 
@@ -169,12 +171,18 @@ def _in_parts(step, run, scen, source, parts: int = ROW_PARTS) -> dict:
     return bench.merge(docs)
 
 
+def _checkpoint_flags(names, models: dict) -> str:
+    """``--checkpoint NAME=PATH`` for each learned controller of ``names``: the run's own weights, so
+    that a step's recorded command reruns what the pipeline ran."""
+    return " ".join(f"--checkpoint {n}={models[CHECKPOINT_OF[n]][0]}" for n in names)
+
+
 def latency(root, cfg, names, models: dict, backend: str | None, log) -> dict:
     """Single-query latency of ``names`` side by side, on one backend (``None``: each default)."""
     tag = "latency" if backend is None else f"latency-{backend}"
     step = Step(root, tag, {"controllers": list(names), "queries": cfg["latency_queries"], "backend": backend,
                             "models": {n: models[CHECKPOINT_OF[n]][1] for n in names if n in CHECKPOINT_OF}})
-    cks = " ".join(f"--checkpoint {n}={models[CHECKPOINT_OF[n]][0]}" for n in names if n in CHECKPOINT_OF)
+    cks = _checkpoint_flags([n for n in names if n in CHECKPOINT_OF], models)
     step.command = (f"python -m pierflow latency --controllers {','.join(names)} --queries {cfg['latency_queries']}"
                     + (f" --backend {backend}" if backend else "") + f" {cks} --out {step.dir}/latency.json")
 
@@ -220,7 +228,7 @@ def ablate(root, cfg, models: dict, log) -> dict:
                                  "models": {m: models[m][1] for m in twins}, "evaluation": EVALUATION_VERSION})
     step.command = (f"python -m pierflow ablate --episodes {cfg['ablate_episodes']} --seed {cfg['eval_seed']} "
                     f"--steps {','.join(map(str, cfg['steps']))} --candidates {','.join(map(str, cfg['candidates']))} "
-                    f"--protocol {cfg['protocol']} --out {step.dir}/ablations.json")
+                    f"--protocol {cfg['protocol']} {_checkpoint_flags(twins, models)} --out {step.dir}/ablations.json")
 
     def work(step):
         from ..eval import ablate as run_ablate
@@ -233,7 +241,7 @@ def ablate(root, cfg, models: dict, log) -> dict:
         paths = {"results": step.dir / "ablations.json", "table": step.dir / "ablations.md",
                  "figure": step.dir / "ablations.png"}
         run_ablate.write_outputs(doc, paths["results"], paths["table"], paths["figure"], log=log)
-        return {k: str(v) for k, v in paths.items()}
+        return {**{k: str(v) for k, v in paths.items()}, "wall_s_all_runs": doc["variants_wall_s"]}
 
     return run_step(step, work, log)
 
@@ -244,6 +252,7 @@ def deploy(root, cfg, models: dict, log) -> dict:
     step = Step(root, "deploy", {"controllers": names, "latency": "edge", "seed": 0,
                                  "models": {n: models[CHECKPOINT_OF[n]][1] for n in names if n in CHECKPOINT_OF}})
     step.command = (f"python -m pierflow deploy --all --controllers {','.join(names)} "
+                    f"{_checkpoint_flags([n for n in names if n in CHECKPOINT_OF], models)} "
                     f"--out {step.dir}/table.json --html {step.dir}/scene.html")
 
     def work(step):

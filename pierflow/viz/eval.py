@@ -108,16 +108,15 @@ def plot_success_vs_latency(doc, ax=None, paper: bool = True):
         col = COLORS.get(name, "k")
         ax.errorbar([x], [y], yerr=[[y - lo], [hi - y]], xerr=xerr, fmt="o", color=col, ms=8,
                     capsize=3, label=label(name))
-        # points near 100 % would overprint each other's labels: some go below
-        offset = {"cbf": (-28, 8), "pierflow": (6, -14), "bc": (6, -14), "ddim": (6, -14),
-                  "pierflow-fp32": (-40, -26)}.get(name, (6, 8))
-        ax.annotate(label(name), (x, y), textcoords="offset points", xytext=offset, fontsize=9)
         if paper and name in PAPER_TABLE2:
             ps, *_, pl, _ = PAPER_TABLE2[name]
             ax.plot([pl], [ps], marker="x", color=col, ms=7, alpha=0.6)
     ax.set_xscale("log")
+    # a legend names the controllers: the learned ones sit too close together near 98-99 % for labels
+    names = ax.legend(fontsize=8, loc="center right", title="controller", title_fontsize=8)
     if paper:
         from matplotlib.lines import Line2D
+        ax.add_artist(names)
         ax.legend([Line2D([], [], marker="o", ls="", color="k"), Line2D([], [], marker="x", ls="", color="k")],
                   ["ours (this machine)", "paper (RTX 3090)"], fontsize=8, loc="lower right")
     ax.set_xlabel("mean decision latency [ms] (log scale; bars p50-p95)")
