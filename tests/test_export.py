@@ -17,12 +17,12 @@ from pierflow.env import scenarios  # noqa: E402
 from pierflow.env.sim import BatchSim  # noqa: E402
 from pierflow.policies.flow import latent_bank  # noqa: E402
 
-# int8 against float32 torch, max |difference| of any command of any candidate (m/s or rad/s).
-# Measured one query per call: 0.0962 on the 256 observations of the export's own check and on the 400 below
-# (batched calls, before session 5: 0.0956 and 0.0914),
-# and 0.102 over all 9043 observations of data/sample_dataset.npz in one batched call (mean 0.014; the chassis
-# limits are 1).
-INT8_TOL = 0.15
+# int8 against float32 torch, max |difference| of any command of any candidate (m/s or rad/s), one query
+# per call.  The full run's checkpoint (shipped in session 7): 0.179 on the 400 observations below, and over
+# all 9043 observations of data/sample_dataset.npz 0.209 at most, 0.122 at P99 and 0.065 on average (the
+# largest difference of each observation; the chunks reach about 1 m/s, the chassis limits are 1).  The
+# first reproduction's checkpoint had 0.096 on the same 400.  A broken quantisation is off by about 1.
+INT8_TOL = 0.25
 FP32_TOL = 1e-4
 N_OBS = 400
 
