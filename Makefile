@@ -27,7 +27,7 @@ test-package: $(STAMP)
 test-notebooks: $(STAMP)
 	PIERFLOW_QUICK=1 MPLBACKEND=Agg $(PY) -m pytest -q --nbmake notebooks --nbmake-timeout=300
 
-# the shipped reference checkpoints, all six controllers, on held-out cases (about 5-10 min on 2 cores)
+# the shipped reference checkpoints, all six controllers, on held-out cases (about 3-10 min on 2 cores)
 reproduce: $(STAMP)
 	$(PY) -m pierflow reproduce --profile reference
 
