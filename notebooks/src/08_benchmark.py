@@ -99,9 +99,10 @@ if Path(bench.SHIPPED_LENIENT).exists():
 # ## The shipped run
 #
 # `data/results/benchmark.json` is Table II of the full pipeline run under the `paper` protocol
-# (`python -m pierflow reproduce --profile full`; `data/results/reproduce_full.json` lists its steps).  Beside the paper's six rows it has the expert without its multi-start
-# (`mpc-single-start`, the paper's expert has no such trick) and the first reproduction's CBF with half
-# the margin (`cbf-half-margin`).
+# (`python -m pierflow reproduce --profile full`; `data/results/reproduce_full.json` lists its
+# steps).  Beside the paper's six rows it has the expert without its multi-start
+# (`mpc-single-start`, the paper's expert has no such trick) and the first reproduction's CBF with
+# half the margin (`cbf-half-margin`).
 
 # %%
 shipped = bench.load_results(bench.SHIPPED) if Path(bench.SHIPPED).exists() else None

@@ -174,7 +174,7 @@ def _in_parts(step, run, scen, source, parts: int = ROW_PARTS) -> dict:
 def _checkpoint_flags(names, models: dict) -> str:
     """``--checkpoint NAME=PATH`` for each learned controller of ``names``: the run's own weights, so
     that a step's recorded command reruns what the pipeline ran."""
-    return " ".join(f"--checkpoint {n}={models[CHECKPOINT_OF[n]][0]}" for n in names)
+    return " ".join(f"--checkpoint {n}={models[CHECKPOINT_OF[n]][0]}" for n in names if n in CHECKPOINT_OF)
 
 
 def latency(root, cfg, names, models: dict, backend: str | None, log) -> dict:
@@ -182,7 +182,7 @@ def latency(root, cfg, names, models: dict, backend: str | None, log) -> dict:
     tag = "latency" if backend is None else f"latency-{backend}"
     step = Step(root, tag, {"controllers": list(names), "queries": cfg["latency_queries"], "backend": backend,
                             "models": {n: models[CHECKPOINT_OF[n]][1] for n in names if n in CHECKPOINT_OF}})
-    cks = _checkpoint_flags([n for n in names if n in CHECKPOINT_OF], models)
+    cks = _checkpoint_flags(names, models)
     step.command = (f"python -m pierflow latency --controllers {','.join(names)} --queries {cfg['latency_queries']}"
                     + (f" --backend {backend}" if backend else "") + f" {cks} --out {step.dir}/latency.json")
 
@@ -252,7 +252,7 @@ def deploy(root, cfg, models: dict, log) -> dict:
     step = Step(root, "deploy", {"controllers": names, "latency": "edge", "seed": 0,
                                  "models": {n: models[CHECKPOINT_OF[n]][1] for n in names if n in CHECKPOINT_OF}})
     step.command = (f"python -m pierflow deploy --all --controllers {','.join(names)} "
-                    f"{_checkpoint_flags([n for n in names if n in CHECKPOINT_OF], models)} "
+                    f"{_checkpoint_flags(names, models)} "
                     f"--out {step.dir}/table.json --html {step.dir}/scene.html")
 
     def work(step):
