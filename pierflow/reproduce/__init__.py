@@ -48,13 +48,16 @@ PROFILES = {
                   "latency_queries": 200, "workers": 2, "protocol": "paper"},
     # a demonstration of the pipeline on tiny data: its models are barely trained, not a result
     "quick": {"rollouts": 30, "collect_seed": 0, "epochs": 3, "ddpm_epochs": 3, "batch_size": 256, "lr": 3e-4,
-              "train_seed": 0, "select": "val", "closed_loop_every": 0, "closed_loop_cases": 0, "tau_zero_frac": 0.0,
+              "train_seed": 0, "select": "val", "closed_loop_every": 0, "closed_loop_cases": 0, "patience": 0,
+              "tau_zero_frac": 0.0,
               "controllers": list(CONTROLLERS), "episodes": 20, "eval_seed": 0, "latency_queries": 20,
               "ablate_episodes": 20, **_ABLATE, "deploy_controllers": list(DEPLOY_CONTROLLERS), "workers": 2,
               "protocol": "paper"},
-    # the shipped recipe: every model selected by its closed loop on 500 val-family cases every 10 epochs
-    "full": {"rollouts": 2000, "collect_seed": 0, "epochs": 100, "ddpm_epochs": 50, **_RECIPE,
-             "select": "closed-loop", "closed_loop_every": 10, "closed_loop_cases": 500, "tau_zero_frac": 0.3,
+    # the shipped recipe: every model selected by its closed loop on 500 val-family cases every 10 epochs,
+    # stopped once two checks in a row find nothing better (data/README: how 60 epochs were chosen)
+    "full": {"rollouts": 2000, "collect_seed": 0, "epochs": 60, "ddpm_epochs": 50, **_RECIPE,
+             "select": "closed-loop", "closed_loop_every": 10, "closed_loop_cases": 500, "patience": 20,
+             "tau_zero_frac": 0.3,
              "controllers": list(TABLE_ROWS), "episodes": 2000, "eval_seed": 0, "latency_queries": 200,
              "ablate_episodes": 2000, **_ABLATE, "deploy_controllers": list(DEPLOY_CONTROLLERS), "workers": 2,
              "protocol": "paper"},

@@ -77,6 +77,7 @@ def train_step(root, cfg, kind: str, data_hash: str, dataset) -> Step:
                     f"--epochs {recipe['epochs']} --batch-size {cfg['batch_size']} --lr {cfg['lr']:g} --seed {cfg['train_seed']} "
                     f"--select {cfg['select']} --closed-loop-every {cfg['closed_loop_every']} "
                     f"--closed-loop-cases {cfg['closed_loop_cases']} --no-progress"
+                    + (f" --patience {cfg['patience']}" if cfg.get("patience") else "")
                     + (f" --tau-zero-frac {cfg['tau_zero_frac']:g}" if model_kwargs else ""))
     return step
 
@@ -84,7 +85,8 @@ def train_step(root, cfg, kind: str, data_hash: str, dataset) -> Step:
 def _recipe(cfg, kind: str) -> dict:
     return {"epochs": cfg["ddpm_epochs"] if kind == "ddpm" else cfg["epochs"], "batch_size": cfg["batch_size"],
             "lr": cfg["lr"], "seed": cfg["train_seed"], "select": cfg["select"],
-            "closed_loop_every": cfg["closed_loop_every"], "closed_loop_cases": cfg["closed_loop_cases"]}
+            "closed_loop_every": cfg["closed_loop_every"], "closed_loop_cases": cfg["closed_loop_cases"],
+            "patience": cfg.get("patience") or None}
 
 
 def _model_kwargs(cfg, kind: str) -> dict:
