@@ -182,3 +182,31 @@ def test_a_checkpoint_name_with_a_dot_keeps_it(toy, tmp_path):
     train("bc", toy, tmp_path / "pf-p0.3", epochs=1, batch_size=128, seed=1, log=None, progress=False)
     assert (tmp_path / "pf-p0.safetensors").read_bytes() == before
     assert (tmp_path / "pf-p0.3.safetensors").exists() and (tmp_path / "pf-p0.3.json").exists()
+
+
+def test_patience_stops_a_run_once_its_score_stops_improving(toy, tmp_path, monkeypatch):
+    """The full recipe's early stop: improved at epoch 1 only, patience 2 ends the run after epoch 3."""
+    from pierflow.policies import train as trainer
+    scores = iter([(5.0,), (6.0,), (7.0,), (8.0,), (9.0,)])
+    monkeypatch.setattr(trainer, "_score", lambda run, terms: next(scores))
+    lines = []
+    s = train("bc", toy, tmp_path / "p", epochs=5, batch_size=128, patience=2, log=lines.append, progress=False)
+    assert len(s["history"]) == 3 and s["best_epoch"] == 1
+    assert any("stopping at epoch 3" in line for line in lines)
+
+
+def test_the_pipeline_records_the_train_command_it_runs(tmp_path):
+    """The full profile's train step command, parsed by `pierflow train`, is the recipe the step trains."""
+    import argparse
+
+    from pierflow.policies.train import add_cli
+    from pierflow.reproduce import PROFILES, stages
+    cfg = PROFILES["full"]
+    parser = argparse.ArgumentParser()
+    add_cli(parser.add_subparsers())
+    for kind in ("pierflow", "bc", "ddpm"):
+        step = stages.train_step(tmp_path, cfg, kind, "h", "d.npz")
+        args = parser.parse_args(step.command.split()[3:])
+        recipe = stages._recipe(cfg, kind)
+        assert (args.epochs, args.patience, args.select) == (recipe["epochs"], recipe["patience"], recipe["select"])
+        assert args.closed_loop_cases == recipe["closed_loop_cases"] and args.batch_size == recipe["batch_size"]
