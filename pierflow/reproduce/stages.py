@@ -179,11 +179,17 @@ def _checkpoint_flags(names, models: dict) -> str:
     return " ".join(f"--checkpoint {n}={models[CHECKPOINT_OF[n]][0]}" for n in names if n in CHECKPOINT_OF)
 
 
+def _model_hashes(names, models: dict) -> dict:
+    """The weights of each learned controller of ``names`` by its train step's hash (part of a step's
+    configuration, so new weights rebuild the step)."""
+    return {n: models[CHECKPOINT_OF[n]][1] for n in names if n in CHECKPOINT_OF}
+
+
 def latency(root, cfg, names, models: dict, backend: str | None, log) -> dict:
     """Single-query latency of ``names`` side by side, on one backend (``None``: each default)."""
     tag = "latency" if backend is None else f"latency-{backend}"
     step = Step(root, tag, {"controllers": list(names), "queries": cfg["latency_queries"], "backend": backend,
-                            "models": {n: models[CHECKPOINT_OF[n]][1] for n in names if n in CHECKPOINT_OF}})
+                            "models": _model_hashes(names, models)})
     cks = _checkpoint_flags(names, models)
     step.command = (f"python -m pierflow latency --controllers {','.join(names)} --queries {cfg['latency_queries']}"
                     + (f" --backend {backend}" if backend else "") + f" {cks} --out {step.dir}/latency.json")
@@ -252,7 +258,7 @@ def deploy(root, cfg, models: dict, log) -> dict:
     """The Table III analogue (edge latency model) with the run's own checkpoints, and its scene."""
     names = list(cfg["deploy_controllers"])
     step = Step(root, "deploy", {"controllers": names, "latency": "edge", "seed": 0,
-                                 "models": {n: models[CHECKPOINT_OF[n]][1] for n in names if n in CHECKPOINT_OF}})
+                                 "models": _model_hashes(names, models)})
     step.command = (f"python -m pierflow deploy --all --controllers {','.join(names)} "
                     f"{_checkpoint_flags(names, models)} "
                     f"--out {step.dir}/table.json --html {step.dir}/scene.html")
