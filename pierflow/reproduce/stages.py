@@ -77,7 +77,7 @@ def train_step(root, cfg, kind: str, data_hash: str, dataset) -> Step:
                     f"--epochs {recipe['epochs']} --batch-size {cfg['batch_size']} --lr {cfg['lr']:g} --seed {cfg['train_seed']} "
                     f"--select {cfg['select']} --closed-loop-every {cfg['closed_loop_every']} "
                     f"--closed-loop-cases {cfg['closed_loop_cases']} --no-progress"
-                    + (f" --patience {cfg['patience']}" if cfg.get("patience") else "")
+                    + (f" --patience {recipe['patience']}" if recipe["patience"] else "")
                     + (f" --tau-zero-frac {cfg['tau_zero_frac']:g}" if model_kwargs else ""))
     return step
 
