@@ -210,3 +210,16 @@ def test_the_pipeline_records_the_train_command_it_runs(tmp_path):
         recipe = stages._recipe(cfg, kind)
         assert (args.epochs, args.patience, args.select) == (recipe["epochs"], recipe["patience"], recipe["select"])
         assert args.closed_loop_cases == recipe["closed_loop_cases"] and args.batch_size == recipe["batch_size"]
+        assert args.lr == recipe["lr"] and args.seed == recipe["seed"]
+
+
+def test_the_ddpm_learning_rate_is_its_own(tmp_path):
+    """``ddpm_lr`` moves only the DDPM's recipe, command and step hash; the other three follow ``lr``."""
+    from pierflow.reproduce import PROFILES, stages
+    cfg = dict(PROFILES["full"])
+    before = {k: stages.train_step(tmp_path, cfg, k, "h", "d.npz") for k in ("pierflow", "ddpm")}
+    cfg["ddpm_lr"] = cfg["lr"] * 3
+    after = {k: stages.train_step(tmp_path, cfg, k, "h", "d.npz") for k in ("pierflow", "ddpm")}
+    assert after["pierflow"].hash == before["pierflow"].hash
+    assert after["ddpm"].hash != before["ddpm"].hash and f"--lr {cfg['ddpm_lr']:g}" in after["ddpm"].command
+    assert stages._recipe(cfg, "bc")["lr"] == cfg["lr"]

@@ -70,11 +70,11 @@ def dataset_info(root, data_rec: dict, log) -> dict:
 
 
 def train_step(root, cfg, kind: str, data_hash: str, dataset) -> Step:
-    """The step that trains ``kind`` (``cfg["ddpm_epochs"]`` for DDPM, ``cfg["epochs"]`` for the others)."""
+    """The step that trains ``kind`` with its recipe (``_recipe``)."""
     recipe, model_kwargs = _recipe(cfg, kind), _model_kwargs(cfg, kind)
     step = Step(root, f"train-{kind}", {"kind": kind, "data": data_hash, **recipe, **model_kwargs})
     step.command = (f"python -m pierflow train --model {kind} --data {dataset} --out {step.dir / kind} "
-                    f"--epochs {recipe['epochs']} --batch-size {cfg['batch_size']} --lr {cfg['lr']:g} --seed {cfg['train_seed']} "
+                    f"--epochs {recipe['epochs']} --batch-size {cfg['batch_size']} --lr {recipe['lr']:g} --seed {cfg['train_seed']} "
                     f"--select {cfg['select']} --closed-loop-every {cfg['closed_loop_every']} "
                     f"--closed-loop-cases {cfg['closed_loop_cases']} --no-progress"
                     + (f" --patience {recipe['patience']}" if recipe["patience"] else "")
@@ -83,8 +83,11 @@ def train_step(root, cfg, kind: str, data_hash: str, dataset) -> Step:
 
 
 def _recipe(cfg, kind: str) -> dict:
-    return {"epochs": cfg["ddpm_epochs"] if kind == "ddpm" else cfg["epochs"], "batch_size": cfg["batch_size"],
-            "lr": cfg["lr"], "seed": cfg["train_seed"], "select": cfg["select"],
+    """The trainer's settings for ``kind``: the DDPM has its own epochs and learning rate (``ddpm_lr``,
+    default ``lr``), the other three share one recipe."""
+    ddpm = kind == "ddpm"
+    return {"epochs": cfg["ddpm_epochs"] if ddpm else cfg["epochs"], "batch_size": cfg["batch_size"],
+            "lr": cfg.get("ddpm_lr", cfg["lr"]) if ddpm else cfg["lr"], "seed": cfg["train_seed"], "select": cfg["select"],
             "closed_loop_every": cfg["closed_loop_every"], "closed_loop_cases": cfg["closed_loop_cases"],
             "patience": cfg.get("patience") or None}
 
