@@ -121,6 +121,21 @@ def test_torch_backend_is_exactly_the_old_arithmetic(ckpts, views):
         assert np.array_equal(ctrl.plan_batch(batch), want)
 
 
+@pytest.mark.parametrize("backend", ["onnx", "onnx-int8"])
+def test_the_numpy_sampler_loop_is_the_torch_loop_on_the_session(backend, ckpts, views):
+    """On an ONNX backend the diffusion controllers step in numpy: bit for bit the torch sampler loop
+    ``DiffusionPolicy.denoise`` driving the same session, with a fixed bank and with fresh noise."""
+    _, batch = views
+    obs = torch.from_numpy(batch.obs.astype(np.float32))
+    for name in ("ddim", "ddpm"):
+        ctrl = _load(name, ckpts, backend)
+        noise = torch.randn(ctrl.steps + 1, obs.shape[0], 60, generator=torch.Generator().manual_seed(3))
+        for bank in (ctrl.noise, noise):
+            want = ctrl.model.denoise(obs, ctrl.method, noise=bank, plan=ctrl.steps_plan, phi=ctrl.phi,
+                                      mlp=ctrl._ort_mlp).numpy()
+            assert np.array_equal(ctrl._denoise_ort(obs, bank), want), (name, backend)
+
+
 @pytest.mark.parametrize("backend,tol", [("onnx", FP32_TOL), ("onnx-int8", INT8_TOL)])
 @pytest.mark.parametrize("name", [c[0] for c in CASES])
 def test_onnx_backends_match_torch_chunks(name, backend, tol, ckpts, views):

@@ -61,7 +61,8 @@ Backends (the same names and resolution as PIER-Flow's, ``ort_backend.resolve``)
 as one float32 ONNX Runtime session) and ``"onnx-int8"`` (its 1024-wide layers in int8);
 ``"auto"``, the default of ``load_controller("ddpm" | "ddim")``, is int8 where onnxruntime is
 installed.  The session is called once per denoising step from the same sampler loop
-(``DiffusionPolicy.denoise(..., mlp=...)``): the DDPM / DDIM step arithmetic stays in torch.
+(``DiffusionController._denoise_ort``, the loop of ``DiffusionPolicy.denoise`` with the step
+arithmetic in numpy, whose per-operation cost on a few 60-wide rows is far below torch's).
 """
 from __future__ import annotations
 
@@ -109,8 +110,8 @@ def timesteps(T: int, n: int) -> np.ndarray:
 
 def ddpm_coefficients(abar: np.ndarray, t: int, prev_t: int) -> dict:
     """Scalars of one DDPM step ``t -> prev_t`` (diffusers' DDPMScheduler.step, fixed_small)."""
-    a_t = abar[t]
-    a_prev = abar[prev_t] if prev_t >= 0 else 1.0
+    a_t = float(abar[t])             # python floats: weak scalars for float32 numpy and torch alike
+    a_prev = float(abar[prev_t]) if prev_t >= 0 else 1.0
     alpha_t = a_t / a_prev
     beta_t = 1.0 - alpha_t
     var = max((1.0 - a_prev) / (1.0 - a_t) * beta_t, 1e-20)
@@ -122,8 +123,8 @@ def ddpm_coefficients(abar: np.ndarray, t: int, prev_t: int) -> dict:
 
 def ddim_coefficients(abar: np.ndarray, t: int, prev_t: int) -> dict:
     """Scalars of one deterministic (eta = 0) DDIM step ``t -> prev_t`` (set_alpha_to_one)."""
-    a_t = abar[t]
-    a_prev = abar[prev_t] if prev_t >= 0 else 1.0
+    a_t = float(abar[t])             # python floats: weak scalars for float32 numpy and torch alike
+    a_prev = float(abar[prev_t]) if prev_t >= 0 else 1.0
     return {"sqrt_a": math.sqrt(a_t), "sqrt_1ma": math.sqrt(1.0 - a_t),
             "sqrt_a_prev": math.sqrt(a_prev), "sqrt_1ma_prev": math.sqrt(1.0 - a_prev)}
 
@@ -145,7 +146,12 @@ def split_prediction(x, out, c: dict, clip: float, prediction_type: str = "epsil
         x0, eps = out, (x - c["sqrt_a"] * out) / c["sqrt_1ma"]
     else:
         raise ValueError(f"prediction_type must be one of {PREDICTION_TYPES}, got {prediction_type!r}")
-    return (x0.clamp(-clip, clip) if clip else x0), eps
+    return (_clamp(x0, clip) if clip else x0), eps
+
+
+def _clamp(x, clip: float):
+    """``x`` clipped to ``[-clip, clip]``: a torch tensor or, in the ONNX sampler loop, a numpy array."""
+    return x.clamp(-clip, clip) if isinstance(x, torch.Tensor) else np.clip(x, -clip, clip)
 
 
 def predict_x0(x, eps, c: dict, clip: float):
@@ -337,6 +343,7 @@ class DiffusionController(Controller):
         self.steps_plan = model.sampler(method, steps)
         self.steps = len(self.steps_plan)
         self.phi = model.time_features(self.steps_plan)
+        self._phi_np = self.phi.numpy()
         self.noise_seed = int(noise_seed)
         self.noise = noise_bank(self.steps, noise_seed)
         self.fresh_noise = bool(fresh_noise)       # True: new noise every decision (seeded stream)
@@ -359,6 +366,29 @@ class DiffusionController(Controller):
             self._ort = ort_backend.mlp_session(layers, self.backend, self.threads or 1, name="denoiser")
             self._mlp = self._ort_mlp
 
+    def _denoise_ort(self, obs: torch.Tensor, noise: torch.Tensor) -> np.ndarray:
+        """``DiffusionPolicy.denoise`` in numpy around the ONNX session: the same float32 steps
+        (equal to the torch loop's, tested), without torch's per-operation cost on 60-wide rows,
+        which was 40 % of a 100-step DDPM decision."""
+        with torch.inference_mode():
+            o = self.network.normalizer(obs).numpy()
+        noise = noise.numpy()
+        noise = noise[:, None, :] if noise.ndim == 2 else noise
+        B, P = o.shape[0], self._phi_np.shape[1]
+        inp = np.empty((B, CHUNK_DIM + P + o.shape[1]), dtype=np.float32)   # [x_t, phi(t), S_t]
+        inp[:, CHUNK_DIM + P:] = o
+        x = np.array(np.broadcast_to(noise[0], (B, CHUNK_DIM)))
+        clip, kind = self.model.clip, self.model.prediction_type
+        for k, c in enumerate(self.steps_plan):
+            inp[:, :CHUNK_DIM] = x
+            inp[:, CHUNK_DIM:CHUNK_DIM + P] = self._phi_np[k]
+            out = self._ort.run(None, {"input": inp})[0]
+            if self.method == "ddpm":
+                x, _ = ddpm_step(x, out, c, clip, noise[k + 1], kind)
+            else:
+                x, _ = ddim_step(x, out, c, clip, kind)
+        return x
+
     def _ort_mlp(self, inp: torch.Tensor) -> torch.Tensor:
         """The denoiser on the ONNX Runtime session: ``(B, 148)`` tensor in, ``(B, 60)`` tensor out."""
         return torch.from_numpy(self._ort.run(None, {"input": inp.numpy()})[0])
@@ -374,8 +404,11 @@ class DiffusionController(Controller):
         obs = self._obs(view)
         noise = (torch.randn(self.steps + 1, obs.shape[0], CHUNK_DIM, generator=self._gen)
                  if self.fresh_noise else self.noise)
-        x = self.model.denoise(obs, self.method, noise=noise, plan=self.steps_plan, phi=self.phi, mlp=self._mlp)
-        chunk = x.numpy().reshape(-1, H, 3) * self._inv_scale
+        if self._ort is not None:
+            x = self._denoise_ort(obs, noise)
+        else:
+            x = self.model.denoise(obs, self.method, noise=noise, plan=self.steps_plan, phi=self.phi).numpy()
+        chunk = x.reshape(-1, H, 3) * self._inv_scale
         return np.clip(chunk, -LIMITS, LIMITS)
 
     def plan(self, view: View) -> Plan:
