@@ -55,7 +55,7 @@ PROFILES = {
               "protocol": "paper"},
     # the shipped recipe: every model selected by its closed loop on 500 val-family cases every 10 epochs,
     # stopped once two checks in a row find nothing better (data/README: how the epochs were chosen)
-    "full": {"rollouts": 2000, "collect_seed": 0, "epochs": 55, "ddpm_epochs": 40, **_RECIPE, "ddpm_lr": 1e-3,
+    "full": {"rollouts": 2000, "collect_seed": 0, "epochs": 40, "ddpm_epochs": 40, **_RECIPE, "ddpm_lr": 1e-3,
              "select": "closed-loop", "closed_loop_every": 10, "closed_loop_cases": 500, "patience": 20,
              "tau_zero_frac": 0.3,
              "controllers": list(TABLE_ROWS), "episodes": 2000, "eval_seed": 0, "latency_queries": 200,
