@@ -74,11 +74,11 @@ def train_step(root, cfg, kind: str, data_hash: str, dataset) -> Step:
     recipe, model_kwargs = _recipe(cfg, kind), _model_kwargs(cfg, kind)
     step = Step(root, f"train-{kind}", {"kind": kind, "data": data_hash, **recipe, **model_kwargs})
     step.command = (f"python -m pierflow train --model {kind} --data {dataset} --out {step.dir / kind} "
-                    f"--epochs {recipe['epochs']} --batch-size {cfg['batch_size']} --lr {recipe['lr']:g} --seed {cfg['train_seed']} "
-                    f"--select {cfg['select']} --closed-loop-every {cfg['closed_loop_every']} "
-                    f"--closed-loop-cases {cfg['closed_loop_cases']} --no-progress"
+                    f"--epochs {recipe['epochs']} --batch-size {recipe['batch_size']} --lr {recipe['lr']:g} "
+                    f"--seed {recipe['seed']} --select {recipe['select']} --closed-loop-every {recipe['closed_loop_every']} "
+                    f"--closed-loop-cases {recipe['closed_loop_cases']} --no-progress"
                     + (f" --patience {recipe['patience']}" if recipe["patience"] else "")
-                    + (f" --tau-zero-frac {cfg['tau_zero_frac']:g}" if model_kwargs else ""))
+                    + (f" --tau-zero-frac {model_kwargs['tau_zero_frac']:g}" if model_kwargs else ""))
     return step
 
 
