@@ -1,4 +1,4 @@
-"""The generic trainer: split, normaliser, losses per epoch, best checkpoint, resume, CLI, other kinds."""
+"""The generic trainer: split, normaliser, losses per epoch, best checkpoint, resume, CLI, other kinds, the weight average."""
 import json
 from pathlib import Path
 
@@ -9,6 +9,7 @@ import torch
 from pierflow.cli import main
 from pierflow.config import H
 from pierflow.expert import dataset
+from pierflow.policies.ema import WeightAverage, applied
 from pierflow.policies.networks import load_checkpoint
 from pierflow.policies.train import TrainError, chained_history, resolve_device, resume_paths, train
 
@@ -223,3 +224,74 @@ def test_the_ddpm_learning_rate_is_its_own(tmp_path):
     assert after["pierflow"].hash == before["pierflow"].hash
     assert after["ddpm"].hash != before["ddpm"].hash and f"--lr {cfg['ddpm_lr']:g}" in after["ddpm"].command
     assert stages._recipe(cfg, "bc")["lr"] == cfg["lr"]
+
+
+# the weight average (pierflow.policies.ema)
+
+def test_the_average_follows_its_formula_and_the_swap_restores_the_weights():
+    model = torch.nn.Linear(3, 2)
+    start = [p.detach().clone() for p in model.parameters()]
+    avg = WeightAverage(model, 0.9)
+    assert avg.rate(0) == pytest.approx(0.1) and avg.rate(1000) == pytest.approx(0.9)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(1.0)
+    avg.update(model, 0)                       # beta_0 = 0.1: 0.1 * start + 0.9 * (start + 1)
+    for a, s in zip(avg.shadow, start):
+        assert torch.allclose(a, s + 0.9)
+    with applied(avg, model):
+        assert all(torch.allclose(p, s + 0.9) for p, s in zip(model.parameters(), start))
+    assert all(torch.allclose(p, s + 1.0) for p, s in zip(model.parameters(), start))
+    with applied(None, model):
+        assert all(torch.allclose(p, s + 1.0) for p, s in zip(model.parameters(), start))
+    with pytest.raises(ValueError, match="decay"):
+        WeightAverage(model, 1.0)
+
+
+def test_training_keeps_the_average_and_the_optimiser_path_is_unchanged(toy, tmp_path):
+    plain = train("bc", toy, tmp_path / "plain", epochs=2, batch_size=64, seed=3, log=None, progress=False)
+    avg = train("bc", toy, tmp_path / "avg", epochs=2, batch_size=64, seed=3, log=None, progress=False, ema=0.99)
+    for a, b in zip(plain["history"], avg["history"]):       # Adam steps the same weights either way
+        assert a["train"]["total"] == pytest.approx(b["train"]["total"], rel=1e-6)
+    assert avg["history"][-1]["val"]["total"] != pytest.approx(plain["history"][-1]["val"]["total"], rel=1e-6)
+    (m_plain, _), (m_avg, cfg) = load_checkpoint(tmp_path / "plain"), load_checkpoint(tmp_path / "avg")
+    assert cfg["training"]["weight_average"]["decay"] == 0.99
+    assert any(not torch.allclose(a, b) for a, b in zip(m_plain.parameters(), m_avg.parameters()))
+
+
+def test_an_interrupted_run_resumes_its_average_exactly(toy, tmp_path):
+    kw = dict(epochs=2, batch_size=64, seed=1, progress=False, ema=0.95)
+    train("pierflow", toy, tmp_path / "a", log=None, **kw)
+
+    def stop_after_first_epoch(line):
+        if line.startswith("epoch 1/2"):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train("pierflow", toy, tmp_path / "b", log=stop_after_first_epoch, **kw)
+    with pytest.raises(TrainError, match="--ema 0.95, not 0.9"):
+        train("pierflow", toy, tmp_path / "b", log=None, resume=True, **dict(kw, ema=0.9))
+    train("pierflow", toy, tmp_path / "b", log=None, resume=True, **kw)
+    (ma, _), (mb, _) = load_checkpoint(tmp_path / "a"), load_checkpoint(tmp_path / "b")
+    for (ka, va), (kb, vb) in zip(ma.state_dict().items(), mb.state_dict().items()):
+        assert ka == kb and torch.allclose(va, vb, atol=1e-5), ka
+
+
+def test_a_bad_decay_is_refused_by_name(toy, tmp_path, capsys):
+    assert main(["train", "--model", "bc", "--data", str(toy), "--out", str(tmp_path / "x"), "--ema", "1.5"]) == 2
+    assert "--ema must be a decay in (0, 1)" in capsys.readouterr().err
+
+
+def test_the_pipeline_trains_every_model_with_the_profiles_average(tmp_path):
+    import argparse
+
+    from pierflow.policies.train import add_cli
+    from pierflow.reproduce import PROFILES, stages
+    parser = argparse.ArgumentParser()
+    add_cli(parser.add_subparsers())
+    cfg = dict(PROFILES["full"])
+    for kind in ("pierflow", "pierflow-action-only", "bc", "ddpm"):
+        step = stages.train_step(tmp_path, cfg, kind, "h", "d.npz")
+        assert parser.parse_args(step.command.split()[3:]).ema == cfg["ema"] == stages._recipe(cfg, kind)["ema"]
+    without = stages.train_step(tmp_path, dict(cfg, ema=0.0), "bc", "h", "d.npz")
+    assert "--ema" not in without.command and "ema" not in stages._recipe(dict(cfg, ema=0.0), "bc")

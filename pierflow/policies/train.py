@@ -12,6 +12,9 @@ What it does, the same for every kind (so the comparison of Table II is fair):
 3. Adam, mini-batches drawn by a seeded permutation each epoch, the learning rate decayed
    along a cosine from ``lr`` to ``lr * LR_FLOOR`` over the planned epochs (computed from the
    epoch index, so a resumed run follows the same schedule).
+   With ``ema`` (``--ema DECAY``) an exponential moving average of the weights follows the
+   optimiser (``pierflow.policies.ema``), and it, not the last iterate, is what steps 4 and 5 score
+   and keep.
 4. After each epoch the validation losses (every term the model reports) are computed with a
    fixed noise seed, so epochs are comparable; the checkpoint with the lowest validation
    ``total`` is kept at ``OUT`` (safetensors + JSON, see ``networks.save_checkpoint``).
@@ -39,6 +42,7 @@ import torch
 from ..config import quick_or
 from ..errors import PierflowError
 from ..io import atomic_path, atomic_write_json, read_json
+from . import ema as ema_mod
 from .networks import MODEL_KINDS, build_model, checkpoint_paths, count_parameters, save_checkpoint
 
 SPLIT_SEED = 0          # the 90/10 episode split is the same for every model and training seed
@@ -108,11 +112,14 @@ def resume_paths(out) -> tuple[Path, Path]:
     return stem.with_name(stem.name + ".resume.safetensors"), stem.with_name(stem.name + ".resume.json")
 
 
-def _save_resume(out, model, opt, state: dict) -> None:
-    """Weights + Adam moments as safetensors, counters and history as JSON (both atomic)."""
+def _save_resume(out, model, opt, state: dict, average=None) -> None:
+    """Weights + Adam moments (+ the weight average) as safetensors, counters and history as JSON
+    (both atomic)."""
     from safetensors.torch import save_file
     wpath, jpath = resume_paths(out)
     tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    if average is not None:
+        tensors.update(average.tensors())
     osd = opt.state_dict()
     for idx, st in osd["state"].items():
         for key, val in st.items():
@@ -124,7 +131,7 @@ def _save_resume(out, model, opt, state: dict) -> None:
     atomic_write_json(jpath, state)
 
 
-def _load_resume(out, model, opt, device) -> dict:
+def _load_resume(out, model, opt, device, average=None) -> dict:
     from safetensors import SafetensorError
     from safetensors.torch import load_file
     wpath, jpath = resume_paths(out)
@@ -146,6 +153,12 @@ def _load_resume(out, model, opt, device) -> dict:
             _, idx, key = k.split(".", 2)
             osd_state.setdefault(int(idx), {})[key] = v
     opt.load_state_dict({"state": osd_state, "param_groups": state["param_groups"]})
+    if average is not None:
+        try:
+            average.load({k: v for k, v in tensors.items() if k.startswith("ema.")})
+        except (KeyError, ValueError) as exc:
+            raise TrainError(f"--resume: the weight average in the resume state beside {out} is missing "
+                             f"or does not fit ({exc})") from None
     return state
 
 
@@ -205,6 +218,7 @@ class Run:
     closed_loop_every: int = 0
     closed_loop_cases: int = 0
     patience: int | None = None
+    ema: float = 0.0
 
 
 @dataclass
@@ -264,12 +278,15 @@ def _warm_start(model, run: Run, init_from, log) -> dict:
     return previous
 
 
-def _resume(run: Run, out, model, opt, log) -> Progress:
-    state = _load_resume(out, model, opt, run.device)
+def _resume(run: Run, out, model, opt, average, log) -> Progress:
+    state = _load_resume(out, model, opt, run.device, average)
     if state.get("kind") != run.kind or state.get("dataset_hash") != run.dhash:
         raise TrainError(f"--resume: the resume state beside {out} is for {state.get('kind')!r} on "
                          "another dataset; start without --resume")
-    prog = Progress(history=state["history"], start_epoch=state["epoch"],
+    if float(state.get("ema", 0.0)) != run.ema:
+        raise TrainError(f"--resume: the resume state beside {out} was trained with --ema {state.get('ema', 0.0):g}, "
+                         f"not {run.ema:g}; start without --resume")
+    prog = Progress(history=state["history"], start_epoch=state["epoch"], step=int(state.get("step", 0)),
                     best_score=tuple(state.get("best_score") or (state["best_val"],)),
                     best_epoch=state["best_epoch"], elapsed_before=state.get("wall_s", 0.0))
     log(f"resuming {run.kind} from epoch {prog.start_epoch} (best epoch {prog.best_epoch})")
@@ -277,7 +294,7 @@ def _resume(run: Run, out, model, opt, log) -> Progress:
 
 
 def _run_epoch(run: Run, model, opt, tr_obs, tr_act, epoch: int, prog: Progress, progress: bool,
-               log_every: int) -> tuple[dict, float]:
+               log_every: int, average=None) -> tuple[dict, float]:
     """One pass over the training split (seeded batches and model noise): mean loss terms, lr."""
     from ..progress import bar as progress_bar
     from ..progress import on_terminal
@@ -304,6 +321,8 @@ def _run_epoch(run: Run, model, opt, tr_obs, tr_act, epoch: int, prog: Progress,
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        if average is not None:
+            average.update(model, prog.step)
         _accumulate(acc, terms, len(idx))
         seen += len(idx)
         prog.step += 1
@@ -360,13 +379,15 @@ def _finish(run: Run, out, prog: Progress, wall: float, previous, keep_resume: b
     return wpath
 
 
-def _check_args(kind: str, epochs: int, batch_size: int, lr: float, select: str) -> None:
+def _check_args(kind: str, epochs: int, batch_size: int, lr: float, select: str, ema: float) -> None:
     if kind not in MODEL_KINDS:
         raise TrainError(f"unknown model {kind!r}; choose from {', '.join(MODEL_KINDS)}")
     if epochs < 1 or batch_size < 1 or not lr > 0:
         raise TrainError(f"epochs ({epochs}) and batch size ({batch_size}) must be >= 1 and lr ({lr}) > 0")
     if select not in SELECT:
         raise TrainError(f"--select must be one of {', '.join(SELECT)}, got {select!r}")
+    if ema and not 0.0 < ema < 1.0:
+        raise TrainError(f"--ema must be a decay in (0, 1) (0: no weight average), got {ema:g}")
 
 
 def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_size: int = DEFAULTS["batch_size"],
@@ -374,7 +395,8 @@ def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_siz
           log=print, progress: bool = True, max_batches: int | None = None, keep_resume: bool = False,
           model_kwargs: dict | None = None, command: str | None = None, log_every: int = 10,
           time_budget_s: float | None = None, init_from=None, select: str | None = None,
-          closed_loop_every: int = 0, closed_loop_cases: int = 200, patience: int | None = None) -> dict:
+          closed_loop_every: int = 0, closed_loop_cases: int = 200, patience: int | None = None,
+          ema: float = 0.0) -> dict:
     """Train a ``kind`` model on a dataset and write its best checkpoint to ``out``.
 
     ``data_path`` is a dataset file (or an already loaded dataset object).  ``max_batches``
@@ -385,43 +407,47 @@ def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_siz
     ``"closed-loop"`` (the default for ``ddpm``) the one with the highest closed-loop success on
     ``closed_loop_cases`` validation-family cases, run every ``closed_loop_every`` epochs
     (``pierflow.policies.selection``; never evaluation cases).  ``patience`` stops after that many
-    epochs without a better score.  Returns a summary dict (``checkpoint``, ``epochs``,
+    epochs without a better score.  ``ema`` in (0, 1) scores and keeps an exponential moving average
+    of the weights with that decay (``pierflow.policies.ema``; 0: the weights themselves).  Returns a summary dict (``checkpoint``, ``epochs``,
     ``best_epoch``, ``history``, ``final_val``, ``wall_s``, ``seconds_per_epoch``, ...).
     """
     select = select or ("closed-loop" if kind == "ddpm" and closed_loop_every else "val")
-    _check_args(kind, epochs, batch_size, lr, select)
+    _check_args(kind, epochs, batch_size, lr, select, ema)
     log = log or (lambda *a, **k: None)
     run = Run(kind, epochs, batch_size, lr, seed, resolve_device(device), max_batches=max_batches,
               command=command, select=select, closed_loop_every=int(closed_loop_every or 0),
-              closed_loop_cases=int(closed_loop_cases), patience=patience)
+              closed_loop_cases=int(closed_loop_cases), patience=patience, ema=float(ema or 0.0))
     t_start = time.perf_counter()
     model, (tr_obs, tr_act, va_obs, va_act), previous = _prepare(run, data_path, model_kwargs, init_from, log)
     opt = torch.optim.Adam(model.parameters(), lr=lr)
-    prog = _resume(run, out, model, opt, log) if resume else Progress()
+    average = ema_mod.WeightAverage(model, run.ema) if run.ema else None
+    prog = _resume(run, out, model, opt, average, log) if resume else Progress()
     n_par = count_parameters(model)
     log(f"training {kind} ({n_par:,} parameters) on {run.device}: {run.n_train:,} train / {run.n_val:,} val "
         f"samples from {run.source}, {epochs} epochs, batch {batch_size}, lr {lr:g}, seed {seed}, "
-        f"selection by {select}")
+        f"selection by {select}" + (f", weight average {run.ema:g}" if average else ""))
     epoch = prog.start_epoch
     while epoch < run.epochs:
         t0 = time.perf_counter()
-        tr_terms, cur_lr = _run_epoch(run, model, opt, tr_obs, tr_act, epoch, prog, progress, log_every)
-        va_terms = _validate(run, model, va_obs, va_act, epoch)
-        secs = time.perf_counter() - t0
-        prog.history.append({"epoch": epoch + 1, "lr": cur_lr, "seconds": round(secs, 2),
-                             "train": tr_terms, "val": va_terms})
-        if time_budget_s and epoch == prog.start_epoch:
-            _fit_budget(run, time_budget_s, time.perf_counter() - t_start, secs, epoch, log)
-        score = _score(run, va_terms)
-        improved = score is not None and score < prog.best_score
-        wall = prog.elapsed_before + time.perf_counter() - t_start
-        if improved:
-            prog.best_score, prog.best_epoch = score, epoch + 1
-            _save_best(run, out, model, prog, wall, previous)
+        tr_terms, cur_lr = _run_epoch(run, model, opt, tr_obs, tr_act, epoch, prog, progress, log_every, average)
+        with ema_mod.applied(average, model):
+            va_terms = _validate(run, model, va_obs, va_act, epoch)
+            secs = time.perf_counter() - t0
+            prog.history.append({"epoch": epoch + 1, "lr": cur_lr, "seconds": round(secs, 2),
+                                 "train": tr_terms, "val": va_terms})
+            if time_budget_s and epoch == prog.start_epoch:
+                _fit_budget(run, time_budget_s, time.perf_counter() - t_start, secs, epoch, log)
+            score = _score(run, va_terms)
+            improved = score is not None and score < prog.best_score
+            wall = prog.elapsed_before + time.perf_counter() - t_start
+            if improved:
+                prog.best_score, prog.best_epoch = score, epoch + 1
+                _save_best(run, out, model, prog, wall, previous)
         _save_resume(out, model, opt, {"kind": kind, "dataset_hash": run.dhash, "epoch": epoch + 1,
                                        "epochs": run.epochs, "best_val": prog.best_score[0],
                                        "best_score": list(prog.best_score), "best_epoch": prog.best_epoch,
-                                       "history": prog.history, "wall_s": wall})
+                                       "history": prog.history, "wall_s": wall, "step": prog.step,
+                                       "ema": run.ema}, average)
         log(f"epoch {epoch + 1}/{run.epochs} ({secs:.1f} s): train {_fmt(tr_terms)} | val {_fmt(va_terms)}"
             + ("  * best" if improved else ""))
         epoch += 1
@@ -491,6 +517,7 @@ def _extra(run: Run, prog: Progress, wall: float) -> dict:
             "training": {"kind": run.kind, "epochs_done": len(history), "epochs_planned": run.epochs,
                          "best_epoch": prog.best_epoch, "batch_size": run.batch_size, "lr": run.lr,
                          "lr_schedule": f"cosine to {LR_FLOOR:g} x lr", "optimizer": "Adam",
+                         **({"weight_average": {"decay": run.ema, "warmup": "(1 + n) / (10 + n)"}} if run.ema else {}),
                          "seed": run.seed, "device": str(run.device), "max_batches": run.max_batches,
                          "selection": {"by": run.select, "closed_loop_every": run.closed_loop_every,
                                        "closed_loop_cases": run.closed_loop_cases, "patience": run.patience},
@@ -536,6 +563,8 @@ def add_cli(sub) -> None:
                    help="PIER-Flow only: share of each batch trained at flow time tau = 0, the one k = 1 queries "
                         "(default 0: tau ~ U(0, 1))")
     p.add_argument("--patience", type=int, default=None, help="stop after N epochs without a better score")
+    p.add_argument("--ema", type=float, default=0.0,
+                   help="score and keep an exponential moving average of the weights with this decay (0: off)")
     p.set_defaults(func=_cli)
 
 
@@ -558,6 +587,8 @@ def _command_line(args, data) -> str:
         cmd += f" --patience {args.patience}"
     if args.tau_zero_frac is not None:
         cmd += f" --tau-zero-frac {args.tau_zero_frac:g}"
+    if args.ema:
+        cmd += f" --ema {args.ema:g}"
     return cmd + (" --resume" if args.resume else "")
 
 
@@ -582,7 +613,7 @@ def _cli(args) -> int:
                     max_batches=args.max_batches, keep_resume=args.keep_resume,
                     time_budget_s=args.time_budget_min * 60 if args.time_budget_min else None,
                     init_from=args.init_from, select=args.select, closed_loop_every=args.closed_loop_every,
-                    closed_loop_cases=args.closed_loop_cases, patience=args.patience,
+                    closed_loop_cases=args.closed_loop_cases, patience=args.patience, ema=args.ema,
                     model_kwargs=_model_kwargs(args), command=_command_line(args, data))
     fv = summary["final_val"] or {}
     print(f"{args.model}: {summary['epochs']} epochs in {summary['wall_s']:.0f} s "
