@@ -42,3 +42,14 @@ def test_the_shipped_table_is_its_own_episodes():
         again = bench.summarize([r for r in doc["episodes"] if r["controller"] == name])
         assert again == {k: summary[k] for k in again}, name
     assert doc["controllers"]["pierflow"]["episodes"] == 2000
+
+
+def test_the_full_profile_is_the_recipe_of_the_shipped_run(tmp_path):
+    """`make reproduce-full` on this tree retrains the shipped models: its train steps hash as the manifest's."""
+    from pierflow.reproduce import PROFILES, stages
+    doc = json.loads(manifest.MANIFEST.read_text())
+    steps = {s["step"]: s for s in doc["steps"]}
+    data_hash = steps["collect"]["hash"]
+    for kind in ("pierflow", "pierflow-action-only", "bc", "ddpm"):
+        step = stages.train_step(tmp_path, PROFILES["full"], kind, data_hash, "d.npz")
+        assert step.hash == steps[f"train-{kind}"]["hash"], kind

@@ -283,15 +283,20 @@ def test_a_bad_decay_is_refused_by_name(toy, tmp_path, capsys):
 
 
 def test_the_pipeline_trains_every_model_with_the_profiles_average(tmp_path):
+    """``--set ema=DECAY`` reaches all four train steps; ``ema`` 0 (the profiles') leaves recipe and hash as before."""
     import argparse
 
     from pierflow.policies.train import add_cli
     from pierflow.reproduce import PROFILES, stages
     parser = argparse.ArgumentParser()
     add_cli(parser.add_subparsers())
-    cfg = dict(PROFILES["full"])
+    cfg = dict(PROFILES["full"], ema=0.999)
     for kind in ("pierflow", "pierflow-action-only", "bc", "ddpm"):
         step = stages.train_step(tmp_path, cfg, kind, "h", "d.npz")
-        assert parser.parse_args(step.command.split()[3:]).ema == cfg["ema"] == stages._recipe(cfg, kind)["ema"]
-    without = stages.train_step(tmp_path, dict(cfg, ema=0.0), "bc", "h", "d.npz")
-    assert "--ema" not in without.command and "ema" not in stages._recipe(dict(cfg, ema=0.0), "bc")
+        assert parser.parse_args(step.command.split()[3:]).ema == 0.999 == stages._recipe(cfg, kind)["ema"]
+    off = dict(PROFILES["full"])
+    assert off["ema"] == 0.0
+    without = stages.train_step(tmp_path, off, "bc", "h", "d.npz")
+    assert "--ema" not in without.command and "ema" not in stages._recipe(off, "bc")
+    del off["ema"]
+    assert stages.train_step(tmp_path, off, "bc", "h", "d.npz").hash == without.hash

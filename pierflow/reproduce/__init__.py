@@ -49,7 +49,7 @@ PROFILES = {
     # a demonstration of the pipeline on tiny data: its models are barely trained, not a result
     "quick": {"rollouts": 30, "collect_seed": 0, "epochs": 3, "ddpm_epochs": 3, "batch_size": 256, "lr": 3e-4, "ddpm_lr": 3e-4,
               "train_seed": 0, "select": "val", "closed_loop_every": 0, "closed_loop_cases": 0, "patience": 0,
-              "tau_zero_frac": 0.0, "ema": 0.999,
+              "tau_zero_frac": 0.0, "ema": 0.0,
               "controllers": list(CONTROLLERS), "episodes": 20, "eval_seed": 0, "latency_queries": 20,
               "ablate_episodes": 20, **_ABLATE, "deploy_controllers": list(DEPLOY_CONTROLLERS), "workers": 2,
               "protocol": "paper"},
@@ -57,7 +57,7 @@ PROFILES = {
     # stopped once two checks in a row find nothing better (data/README: how the epochs were chosen)
     "full": {"rollouts": 2000, "collect_seed": 0, "epochs": 40, "ddpm_epochs": 40, **_RECIPE, "ddpm_lr": 1e-3,
              "select": "closed-loop", "closed_loop_every": 10, "closed_loop_cases": 500, "patience": 20,
-             "tau_zero_frac": 0.3, "ema": 0.999,
+             "tau_zero_frac": 0.3, "ema": 0.0,
              "controllers": list(TABLE_ROWS), "episodes": 2000, "eval_seed": 0, "latency_queries": 200,
              "ablate_episodes": 2000, **_ABLATE, "deploy_controllers": list(DEPLOY_CONTROLLERS), "workers": 2,
              "protocol": "paper"},
