@@ -408,8 +408,9 @@ def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_siz
     ``closed_loop_cases`` validation-family cases, run every ``closed_loop_every`` epochs
     (``pierflow.policies.selection``; never evaluation cases).  ``patience`` stops after that many
     epochs without a better score.  ``ema`` in (0, 1) scores and keeps an exponential moving average
-    of the weights with that decay (``pierflow.policies.ema``; 0: the weights themselves).  Returns a summary dict (``checkpoint``, ``epochs``,
-    ``best_epoch``, ``history``, ``final_val``, ``wall_s``, ``seconds_per_epoch``, ...).
+    of the weights with that decay (``pierflow.policies.ema``; 0: the weights themselves).
+    Returns a summary dict (``checkpoint``, ``epochs``, ``best_epoch``, ``history``,
+    ``final_val``, ``wall_s``, ``seconds_per_epoch``, ...).
     """
     select = select or ("closed-loop" if kind == "ddpm" and closed_loop_every else "val")
     _check_args(kind, epochs, batch_size, lr, select, ema)
