@@ -30,6 +30,22 @@ def _toy(path, episodes=12, length=40, seed=0):
     return path
 
 
+def _stop_after_first_epoch(line):
+    """A training log that interrupts a 2-epoch run once its first epoch is saved."""
+    if line.startswith("epoch 1/2"):
+        raise KeyboardInterrupt
+
+
+def _train_parser():
+    """The ``pierflow train`` command line, to parse the commands the pipeline records."""
+    import argparse
+
+    from pierflow.policies.train import add_cli
+    parser = argparse.ArgumentParser()
+    add_cli(parser.add_subparsers())
+    return parser
+
+
 @pytest.fixture(scope="module")
 def toy(tmp_path_factory):
     return _toy(tmp_path_factory.mktemp("data") / "toy.npz")
@@ -65,13 +81,9 @@ def test_resume_continues_exactly(toy, tmp_path):
     full = train("pierflow-action-only", toy, tmp_path / "a", epochs=2, batch_size=64, seed=1,
                  log=None, progress=False)
 
-    def stop_after_first_epoch(line):
-        if line.startswith("epoch 1/2"):
-            raise KeyboardInterrupt
-
     with pytest.raises(KeyboardInterrupt):
         train("pierflow-action-only", toy, tmp_path / "b", epochs=2, batch_size=64, seed=1,
-              log=stop_after_first_epoch, progress=False)
+              log=_stop_after_first_epoch, progress=False)
     assert all(p.exists() for p in resume_paths(tmp_path / "b"))
     res = train("pierflow-action-only", toy, tmp_path / "b", epochs=2, batch_size=64, seed=1,
                 log=None, progress=False, resume=True)
@@ -198,13 +210,9 @@ def test_patience_stops_a_run_once_its_score_stops_improving(toy, tmp_path, monk
 
 def test_the_pipeline_records_the_train_command_it_runs(tmp_path):
     """The full profile's train step command, parsed by `pierflow train`, is the recipe the step trains."""
-    import argparse
-
-    from pierflow.policies.train import add_cli
     from pierflow.reproduce import PROFILES, stages
     cfg = PROFILES["full"]
-    parser = argparse.ArgumentParser()
-    add_cli(parser.add_subparsers())
+    parser = _train_parser()
     for kind in ("pierflow", "bc", "ddpm"):
         step = stages.train_step(tmp_path, cfg, kind, "h", "d.npz")
         args = parser.parse_args(step.command.split()[3:])
@@ -263,12 +271,8 @@ def test_an_interrupted_run_resumes_its_average_exactly(toy, tmp_path):
     kw = dict(epochs=2, batch_size=64, seed=1, progress=False, ema=0.95)
     train("pierflow", toy, tmp_path / "a", log=None, **kw)
 
-    def stop_after_first_epoch(line):
-        if line.startswith("epoch 1/2"):
-            raise KeyboardInterrupt
-
     with pytest.raises(KeyboardInterrupt):
-        train("pierflow", toy, tmp_path / "b", log=stop_after_first_epoch, **kw)
+        train("pierflow", toy, tmp_path / "b", log=_stop_after_first_epoch, **kw)
     with pytest.raises(TrainError, match="--ema 0.95, not 0.9"):
         train("pierflow", toy, tmp_path / "b", log=None, resume=True, **dict(kw, ema=0.9))
     train("pierflow", toy, tmp_path / "b", log=None, resume=True, **kw)
@@ -284,12 +288,8 @@ def test_a_bad_decay_is_refused_by_name(toy, tmp_path, capsys):
 
 def test_the_pipeline_trains_every_model_with_the_profiles_average(tmp_path):
     """``--set ema=DECAY`` reaches all four train steps; ``ema`` 0 (the profiles') leaves recipe and hash as before."""
-    import argparse
-
-    from pierflow.policies.train import add_cli
     from pierflow.reproduce import PROFILES, stages
-    parser = argparse.ArgumentParser()
-    add_cli(parser.add_subparsers())
+    parser = _train_parser()
     cfg = dict(PROFILES["full"], ema=0.999)
     for kind in ("pierflow", "pierflow-action-only", "bc", "ddpm"):
         step = stages.train_step(tmp_path, cfg, kind, "h", "d.npz")
