@@ -14,7 +14,7 @@ from .errors import PierflowError
 
 # modules that contribute sub-commands, in the order of the book
 CLI_MODULES = ["env.scenarios", "eval.calibrate", "expert.collect", "expert.dataset", "expert.episode_length", "policies.train", "eval.latency",
-               "eval.bench", "eval.ablate", "deploy.command", "eval.export", "reproduce"]
+               "eval.bench", "eval.ablate", "deploy.command", "eval.export", "eval.studies", "reproduce"]
 
 
 def build_parser() -> argparse.ArgumentParser:
