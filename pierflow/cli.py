@@ -3,6 +3,9 @@
 Each command lives in the module that does the work; that module exposes
 ``add_cli(subparsers)``, which registers its sub-command(s) with ``set_defaults(func=...)``.
 Errors of bad input (``PierflowError``) are printed as one line and exit with status 2.
+The computing parts write their JSON and draw nothing; once a command has succeeded, the
+markdown and figures it was asked for (``--md``, ``--figure``, ``deploy --all``) are drawn from
+that JSON by ``pierflow.viz.outputs.after_command``.
 """
 from __future__ import annotations
 
@@ -14,7 +17,8 @@ from .errors import PierflowError
 
 # modules that contribute sub-commands, in the order of the book
 CLI_MODULES = ["env.scenarios", "eval.calibrate", "expert.collect", "expert.dataset", "expert.episode_length", "policies.train", "eval.latency",
-               "eval.bench", "eval.ablate", "deploy.command", "eval.export", "eval.studies", "reproduce"]
+               "eval.bench", "eval.ablate", "deploy.command", "eval.export", "eval.studies", "reproduce",
+               "viz.outputs"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -38,7 +42,11 @@ def main(argv=None) -> int:
         parser.print_help()
         return 1
     try:
-        return int(args.func(args) or 0)
+        rc = int(args.func(args) or 0)
+        if rc == 0:      # the markdown and figures asked for are drawn from the JSON just written
+            from .viz.outputs import after_command
+            after_command(args)
+        return rc
     except PierflowError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -1,4 +1,5 @@
 """The emulated deployment loop: buffer semantics, dead time, busy planner, faults, latency models, CLI."""
+import argparse
 import json
 import math
 
@@ -240,6 +241,16 @@ def test_table_markdown_and_unavailable_controllers(tmp_path):
     md = table.table_markdown(res["rows"], res["unavailable"])
     assert md.count("\n") == 4 and "| single-static | goal | collision |" in md
     written = table.write_table(res, tmp_path / "t.json", "live", 0, log=lambda *_: None)
-    assert {p.name for p in written} == {"t.json", "t.md", "latency_cdf.png", "trajectories.png"}
+    assert {p.name for p in written} == {"t.json", "t.md"}          # the deployment part draws nothing
     assert json.loads((tmp_path / "t.json").read_text())["runs"][0]["controller"] == "goal"
+    from pierflow.viz import outputs
+    written = outputs.write_deploy_table(res, tmp_path / "v" / "t.json", "live", 0, log=lambda *_: None)
+    assert {p.name for p in written} == {"t.json", "t.md", "latency_cdf.png", "trajectories.png"}
+    # the command line draws the same figures from the table JSON alone
+    runs = outputs.runs_from_table(json.loads((tmp_path / "t.json").read_text()))
+    run = runs[("single-static", "goal")]
+    assert run.outcome == res["runs"][("single-static", "goal")].outcome and run.trajectory.shape[1] == 4
+    outputs.after_command(argparse.Namespace(command="deploy", all=True, out=str(tmp_path / "t.json")),
+                          log=lambda *_: None)
+    assert (tmp_path / "latency_cdf.png").stat().st_size > 0 and (tmp_path / "trajectories.png").exists()
     assert math.isfinite(res["runs"][("single-static", "goal")].time_s)

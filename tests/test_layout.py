@@ -1,5 +1,6 @@
-"""The package's layout follows the book: parts import only earlier parts, no import circles,
-no function longer than MAX_FUNCTION_LINES."""
+"""The package's layout follows the book: parts import only earlier parts (the figures' part,
+``viz``, included: it draws every part, and no part below it draws), no import circles, no
+function longer than MAX_FUNCTION_LINES."""
 import ast
 from pathlib import Path
 
@@ -54,11 +55,44 @@ def test_parts_import_only_earlier_parts():
         me = _part(name)
         for dep in _imports(name, path):
             other = _part(dep)
-            if "viz" in (me, other):
-                continue            # figures draw any part, and commands write figures (circles: below)
             if RANK[other] > RANK[me]:
                 bad.append(f"{name} imports {dep}")
     assert not bad, "imports from a later part of the book:\n" + "\n".join(bad)
+
+
+LOWER_PARTS = ("env", "expert", "policies", "registry", "eval", "deploy")
+
+
+def _viz_imports(text: str, where: str) -> list[str]:
+    """Every import of ``pierflow.viz`` in a module's text, at module level or inside a function,
+    absolute or relative (``from ..viz import eval``, ``from .. import viz``, ``import pierflow.viz.x``)."""
+    hits = []
+    for node in ast.walk(ast.parse(text)):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            head = "." * node.level + (node.module or "")
+            names = [f"{head}.{a.name}" if node.module else f"{head}{a.name}" for a in node.names]
+        else:
+            continue
+        for n in names:
+            parts = n.lstrip(".").split(".")
+            if "viz" in parts and (n.startswith(".") or parts[0] == "pierflow"):
+                hits.append(f"{where}:{node.lineno}: {n}")
+    return hits
+
+
+def test_no_lower_part_imports_viz_even_lazily():
+    hits = [h for name, path in _modules() if _part(name) in LOWER_PARTS
+            for h in _viz_imports(path.read_text(), str(path.relative_to(PKG)))]
+    assert not hits, "the computing parts return data; viz draws it (pierflow.viz.outputs):\n" + "\n".join(hits)
+
+
+def test_the_viz_check_sees_lazy_and_relative_imports():
+    text = ("import numpy\nfrom . import bench\n\ndef f():\n    from ..viz import eval as v\n"
+            "    import pierflow.viz.deploy\n    from .. import viz\n    from pierflow.viz.outputs import after_command\n")
+    assert [h.split(": ")[1] for h in _viz_imports(text, "probe")] == [
+        "..viz.eval", "pierflow.viz.deploy", "..viz", "pierflow.viz.outputs.after_command"]
 
 
 def test_no_import_circle():

@@ -3,8 +3,9 @@
 ``run_table`` runs the four scenarios (``pierflow.deploy.scenarios``) for each controller through
 the deployment loop under one latency source, as the paper's real-robot table does for
 PIER-Flow, MPC, CBF and DDIM.  ``write_table`` writes the rows and every run's JSON, the markdown
-table, the per-step latency CDF (Fig. 6) and the trajectories (Fig. 7) with
-``pierflow.viz.deploy``, and optionally the meshcat scene of one run (``pierflow.deploy.scene``).
+table, and optionally the meshcat scene of one run (``pierflow.deploy.scene``).  The per-step
+latency CDF (Fig. 6) and the trajectories (Fig. 7) are drawn from that data by
+``pierflow.viz.deploy`` (``pierflow.viz.outputs.write_deploy_table`` writes all of it).
 """
 from __future__ import annotations
 
@@ -65,9 +66,8 @@ def table_markdown(rows, unavailable=None) -> str:
 
 
 def write_table(result: dict, out, latency: str, seed: int, html=None, log=print) -> list[Path]:
-    """Write the table JSON (with every run), its markdown, the latency CDF and trajectory figures."""
+    """Write the table JSON (with every run) and its markdown (the figures: ``pierflow.viz.outputs``)."""
     from ..eval.stats import machine_info
-    from ..viz import deploy as viz_deploy
     out = Path(out)
     runs = result["runs"]
     doc = {"version": 1, "latency": latency, "seed": seed, "machine": machine_info(),
@@ -77,7 +77,6 @@ def write_table(result: dict, out, latency: str, seed: int, html=None, log=print
            "runs": [r.to_json() for r in runs.values()]}
     written = [atomic_write_json(out, doc, indent=None)]
     written.append(atomic_write_text(out.with_suffix(".md"), table_markdown(result["rows"], result["unavailable"])))
-    written += viz_deploy.save_table_figures(runs, out.parent)
     if html is not None and runs:
         md = [k for k in runs if k[0] == "multi-dynamic"]
         key = ("multi-dynamic", "pierflow") if ("multi-dynamic", "pierflow") in runs else (md or list(runs))[0]

@@ -141,11 +141,12 @@ def _log_row(log, group: str, label: str, summary: dict) -> None:
         f"{100 * summary['timeout_rate']:.2f} %{lt}  [{summary['wall_s']:.1f} s]")
 
 
-def write_outputs(doc, out, md=None, figure=None, log=print) -> None:
-    """Write the ablations JSON, their markdown tables and figure."""
-    from ..viz import eval as viz_bench
-    bench.write_files(doc, out, "the ablations", md, viz_bench.ablation_markdown, figure,
-                      viz_bench.figure_ablations, log)
+def write_outputs(doc, out, *, log=print) -> None:
+    """Write the ablations JSON atomically.  Its markdown tables and figure are drawn from it by
+    ``pierflow.viz.outputs`` (``write_ablations``; the command line's ``--md`` and ``--figure``)."""
+    if out:
+        atomic_write_json(out, doc)
+        log(f"wrote the ablations to {out}")
 
 
 def _ints(text: str) -> tuple[int, ...]:
@@ -194,7 +195,7 @@ def _cli(args) -> int:
               checkpoints={k: v["checkpoint"] for k, v in ckpt.items()},
               latency_queries=args.latency_queries, batch_size=args.batch_size, threads=args.threads or None,
               progress=not args.no_progress, protocol=args.protocol)
-    write_outputs(doc, args.out, args.md, args.figure)
+    write_outputs(doc, args.out)      # --md, --figure: pierflow.viz.outputs.after_command
     return 0
 
 

@@ -42,7 +42,7 @@ from ..env.scenarios import load as load_scenarios
 from ..env.scenarios import suite
 from ..env.sim import OUTCOMES, run_batch, run_episode
 from ..errors import PierflowError
-from ..io import atomic_write_json, atomic_write_text, read_json
+from ..io import atomic_write_json, read_json
 from ..registry import parse_names
 from . import latency as lat
 from .stats import machine_info, summarize_ms, wilson
@@ -454,25 +454,12 @@ def with_latency(doc, lat_doc, source: str = "latency.json") -> dict:
     return doc
 
 
-def write_files(doc, out, what: str, md=None, markdown=None, figure=None, draw=None, log=print) -> None:
-    """Write a results JSON, its markdown (``markdown(doc)``) and its figure (``draw(doc)``), each atomically."""
-    from ..viz import eval as viz_bench
+def write_outputs(doc, out=None, *, log=print) -> None:
+    """Write the results JSON atomically.  Its markdown table and figure are drawn from it by
+    ``pierflow.viz.outputs`` (``write_benchmark``; the command line's ``--md`` and ``--figure``)."""
     if out:
         atomic_write_json(out, doc)
-        log(f"wrote {what} to {out}")
-    if md:
-        atomic_write_text(md, markdown(doc))
-        log(f"wrote the markdown table(s) to {md}")
-    if figure:
-        viz_bench.save_figure(draw(doc), figure)
-        log(f"wrote the figure to {figure}")
-
-
-def write_outputs(doc, out=None, md=None, figure=None, log=print) -> None:
-    """Write the results JSON, the markdown table and the success-vs-latency figure."""
-    from ..viz import eval as viz_bench
-    write_files(doc, out, f"results of {len(doc['controllers'])} controller(s) x {doc['scenarios']['count']} episodes",
-                md, viz_bench.markdown_table, figure, viz_bench.figure_benchmark, log)
+        log(f"wrote results of {len(doc['controllers'])} controller(s) x {doc['scenarios']['count']} episodes to {out}")
 
 
 # ----------------------------------------------------------------------------------------
@@ -535,7 +522,7 @@ def _cli(args) -> int:
     doc = run(names, scen, source, workers=args.workers, latency_queries=args.latency_queries,
               controller_kwargs=kwargs, batch_size=args.batch_size, threads=args.threads or None,
               progress=not args.no_progress, protocol=args.protocol)
-    write_outputs(check_results(doc), args.out, args.md, args.figure)
+    write_outputs(check_results(doc), args.out)      # --md, --figure: pierflow.viz.outputs.after_command
     return 0
 
 
@@ -566,5 +553,5 @@ def _cli_merge(args) -> int:
             lat_doc = dict(lat_doc, controllers={n: b for n, b in lat_doc.get("controllers", {}).items()
                                                  if n in names.split(",")})
         doc = with_latency(doc, lat_doc, str(path))
-    write_outputs(doc, args.out, args.md, args.figure)
+    write_outputs(doc, args.out)      # --md, --figure: pierflow.viz.outputs.after_command
     return 0

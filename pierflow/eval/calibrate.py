@@ -14,7 +14,8 @@ after the new limit becomes a timeout at the limit, everything else stays.  The 
 
 No learned controller's row is looked at.  ``python -m pierflow calibrate`` writes the table
 (``data/results/protocol_calibration.json``) and its figure; ``pierflow.env.protocol.PAPER``
-holds the chosen limit, and a test checks the two agree.
+holds the chosen limit, and a test checks the two agree.  The figure is
+``pierflow.viz.eval.figure_calibration`` of the JSON (``--figure``: drawn by the command line).
 """
 from __future__ import annotations
 
@@ -131,10 +132,6 @@ def _cli(args) -> int:
           f"MPC {best['mpc_success']:.2f} % success / {best['mpc_timeout']:.2f} % timeout, "
           f"CBF {best['cbf_success']:.2f} / {best['cbf_timeout']:.2f} (paper 97.45 / 2.55, 87.15 / 12.85)")
     print(f"wrote the calibration table to {args.out}")
-    if args.figure:
-        from ..viz import eval as viz_bench
-        viz_bench.save_figure(viz_bench.figure_calibration(doc), args.figure)
-        print(f"wrote the figure to {args.figure}")
     if best["max_time_s"] != protocols.PAPER.max_time_s:
         print(f"note: pierflow.env.protocol.PAPER.max_time_s is {protocols.PAPER.max_time_s} s; "
               "set it to the chosen limit to adopt this calibration")

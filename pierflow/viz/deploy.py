@@ -3,8 +3,8 @@ the LiDAR pipeline, the per-step latency CDF (Fig. 6), the trajectories of the f
 (Fig. 7), perception errors, the command buffer and fault experiments.
 
 They draw ``pierflow.deploy.result.DeployResult`` records (duck-typed) and the scenarios of
-``pierflow.deploy.scenarios``; it never imports the deployment loop or its table
-(``pierflow.deploy.table`` imports this module to write its figures).  Every function returns
+``pierflow.deploy.scenarios``.  The deployment part never imports this module: its table returns
+data, and ``pierflow.viz.outputs`` draws the table's figures from it.  Every function returns
 its axes/figure."""
 from __future__ import annotations
 
