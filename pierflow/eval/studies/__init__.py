@@ -14,6 +14,18 @@ from ...errors import PierflowError
 
 # one line per study: name -> "module:function" (the module in this package)
 STUDIES = {
+    "candidate-spread": "spread:main",
+    "int8-gap": "spread:int8",
+    "selector-commands": "selector:main",
+    "collisions-replay": "replay:collisions",
+    "timeouts-replay": "replay:timeouts",
+    "episode-overlap": "compare:overlap",
+    "same-episodes": "compare:same_episodes",
+    "transitions": "compare:transitions",
+    "outcome-counts": "compare:counts",
+    "step-timing": "timing:steps",
+    "shield-settings": "shield_settings:main",
+    "closed-loop-timing": "timing:closed_loop",
 }
 
 
