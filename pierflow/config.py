@@ -49,8 +49,21 @@ SEED_SPAN = 10_000_000
 # --- paths ---------------------------------------------------------------------------------
 PACKAGE_DIR = Path(__file__).resolve().parent
 REPO_DIR = PACKAGE_DIR.parent
-DATA_DIR = REPO_DIR / "data"
-RESULTS_DIR = REPO_DIR / "results"
+IN_CHECKOUT = (REPO_DIR / "data" / "checkpoints").is_dir()
+
+
+def data_dir() -> Path:
+    """Where the shipped data lie: ``$PIERFLOW_DATA`` when set; the checkout's ``data/`` when the
+    package runs from one; else the copy a wheel carries inside the package (``pierflow/_data``:
+    checkpoints, sample dataset, results JSON; ``setup.py`` puts it there)."""
+    if os.environ.get("PIERFLOW_DATA"):
+        return Path(os.environ["PIERFLOW_DATA"]).expanduser().resolve()
+    return REPO_DIR / "data" if IN_CHECKOUT else PACKAGE_DIR / "_data"
+
+
+DATA_DIR = data_dir()
+# what commands write: results/ of the checkout, or of the working directory for an installed package
+RESULTS_DIR = REPO_DIR / "results" if IN_CHECKOUT else Path.cwd() / "results"
 CHECKPOINT_DIR = DATA_DIR / "checkpoints"   # the shipped reference checkpoints
 
 
