@@ -105,9 +105,11 @@ for k, p in paths.items():
 # 1. Its flow is **conditional**, $\mathbf v_\theta(\mathbf z_\tau,\tau,\mathbf S_t)$.  The observation (where the
 #    obstacles are, the previous command $\mathbf u_{t-1}$) usually decides the mode, so
 #    $p(\mathbf A\mid\mathbf S_t)$ is nearly unimodal and its mean is a good action.
-# 2. Where it is not, the **latent bank** gives several candidates (a trained network is not the ideal
-#    $\mathbf v^\star$, and different latents do land in different places) and the **feasibility selector**
-#    keeps a safe one (chapter 06).
+# 2. Where it is not, the paper counts on the **latent bank** (several latents, several candidates) and
+#    the **feasibility selector** (chapter 06).  The derivation above says how little that can give at
+#    $k = 1$: every latent is sent to the same mean.  A trained network only approximates
+#    $\mathbf v^\star$, so the candidates differ a little, but chapter 06 measures that difference and
+#    finds it too small to steer around an obstacle.
 #
 # One consequence for training.  With $k = 1$ the network is only ever asked for
 # $\mathbf v_\theta(\mathbf z_0, 0, \mathbf S_t)$, yet $\tau \sim \mathcal U(0,1)$ spends almost none of the batch
@@ -135,8 +137,10 @@ for k, p in paths2.items():
 
 # %% [markdown]
 # After one rectification a single Euler step reaches the modes.  The paper trains PIER-Flow once (no
-# reflow) and relies on conditioning plus the candidate bank; chapter 09 measures how the number of
-# Euler steps $k$ changes closed-loop success.
+# reflow), so at $k = 1$ it relies on conditioning alone: the candidate bank cannot help, because one
+# step lands every latent on the conditional mean (chapter 06 measures the spread of the shipped
+# policy's candidates, and shows what does remove its collisions: a safety filter on the executed
+# commands).  Chapter 09 measures how the number of Euler steps $k$ changes closed-loop success.
 
 # %% [markdown]
 # ## Exercises

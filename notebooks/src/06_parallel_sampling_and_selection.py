@@ -133,6 +133,55 @@ print("costs:", np.round(p_close.info["costs"], 3), "-> chosen", p_close.info["c
 vl.draw_candidates(v_close, p_close);
 
 # %% [markdown]
+# ## One step, one candidate: why the bank cannot help at $k = 1$
+#
+# Chapter 04 showed it on the toy; here is the same argument for the policy.  Flow matching (Eq. 6)
+# regresses $\mathbf v_\theta(\mathbf z_\tau, \tau, \mathbf S)$ on $\mathbf z_1 - \mathbf z_0$.  At
+# $\tau = 0$ the input is $\mathbf z_\tau = \mathbf z_0$ itself, so the minimiser of the loss is
+#
+# $$\mathbf v^\star(\mathbf z_0, 0, \mathbf S) = \mathbb E[\mathbf z_1 \mid \mathbf z_0, \mathbf S] - \mathbf z_0
+#   = \mathbb E[\mathbf z_1 \mid \mathbf S] - \mathbf z_0,$$
+#
+# because the pairs are independent draws ($\mathbf z_0$ says nothing about $\mathbf z_1$).  One Euler step
+# then gives $\mathbf z_0 + \mathbf v^\star(\mathbf z_0, 0, \mathbf S) = \mathbb E[\mathbf z_1\mid\mathbf S]$ for
+# **every** latent: the $M$ candidates of Eq. (10) are one chunk, $\gamma_{scale}\,\mathbb E[\mathbf A\mid\mathbf S_t]$,
+# up to the network's error.  With $k$ steps the later evaluations see $\tau > 0$, where $\mathbf z_\tau$
+# does carry information about $\mathbf z_1$, and the latents fan out.
+#
+# Measured on the observations of the sample dataset: the largest distance between two of $M = 8$
+# candidates, with one Euler step and with ten, of the same shipped network.
+
+# %%
+from pierflow.eval.studies import mean_collapse
+from pierflow.eval.studies import spread as spread_study
+obs = spread_study.observations(limit=book.scale(2000, 200))
+gaps = mean_collapse.spread(obs, M=8, steps=(1, 10))
+vl.spread_histogram(gaps)
+for k, g in gaps.items():
+    print(f"k = {k:2d}: candidates at most {np.median(g):.2f} apart (median), {np.percentile(g, 95):.2f} (95th pct)")
+
+# %% [markdown]
+# A tenth of a metre per second per entry is not an alternative route.  So the selector has nothing to
+# choose between, and more candidates change little.  What does remove the collisions is a layer that
+# real robots run under any learned or planned command: a **safety filter** on the executed command
+# (`pierflow.policies.shield`).  At every 20 Hz step it solves the CBF baseline's QP (chapter 07) around
+# the chunk's command instead of a go-to-goal command, changing it only when a barrier row
+# $2\mathbf d^\top(\mathbf u - \mathbf v_o) \ge -\alpha h$ would be broken.  `load_controller("pierflow-shielded")`
+# is PIER-Flow behind it.  The table below runs the variants on the same **val** cases (the family that
+# settings are chosen on), in counts of episodes; the last column is the share of executed commands the
+# filter changed.
+
+# %%
+rows = mean_collapse.variants(book.scale(1000, 8), seed=9000, log=None)
+print(mean_collapse.markdown(rows))
+
+# %% [markdown]
+# More candidates or more steps move the collisions by a few at most, and real ODE samples ($k = 10$)
+# pay for their diversity in timeouts; the filter is what takes them to zero (its margin and $\alpha$
+# were chosen on val cases by a rule fixed in advance: `python -m pierflow study shield-settings`,
+# data/README.md).  The chapter-04 toy is the picture to keep in mind: one step lands on the mean.
+
+# %% [markdown]
 # ## Action chunking
 #
 # The executor runs the first $E=2$ commands of the chosen 20-command chunk at 20 Hz, then replans at

@@ -200,6 +200,42 @@ if who is not None and "mpc" in names and who != "mpc":
     viz_bench.draw_failures(cases_f, "mpc", results_mpc);
 
 # %% [markdown]
+# ## The safety-filter column
+#
+# Beyond the paper: every learned row also runs behind the safety filter of chapter 06
+# (`load_controller("<name>-shielded")`, `pierflow.policies.shield`), which passes each executed command
+# through the CBF's QP at 20 Hz.  Counts of episodes, without and with the filter, the share of executed
+# commands it changed, and what it adds to a decision's latency.
+
+# %%
+if any(n.endswith("-shielded") for n in doc["controllers"]):
+    display(Markdown(viz_bench.shield_markdown(doc)))
+else:
+    print("this results file has no shielded rows; the live rows below show the filter on a few cases")
+    shielded = bench.run(["pierflow", "pierflow-shielded"], cases, source, latency_queries=book.scale(200, 25),
+                         progress=False, log=None)
+    display(Markdown(viz_bench.shield_markdown(shielded)))
+
+# %% [markdown]
+# ### The episodes the filter saved
+#
+# PIER-Flow's collisions in the table, replayed alone twice: as recorded, and with the same policy behind
+# the filter.  First the recorded collisions, then the same cases behind the filter.
+
+# %%
+hits = [r for r in viz_bench.failed_episodes(doc, "pierflow") if r["outcome"] == "collision"][:book.scale(6, 2)]
+if not hits:
+    print("PIER-Flow did not collide in this results file: nothing to save")
+else:
+    proto_name = doc["protocol"].get("name", "lenient-15s")
+    cases_c, plain_c = bench.rerun(hits, "pierflow", protocol=proto_name)
+    _, saved_c = bench.rerun(hits, "pierflow-shielded", protocol=proto_name)
+    print("without the filter:", [r.outcome for r in plain_c])
+    print("with the filter:   ", [r.outcome for r in saved_c])
+    viz_bench.draw_failures(cases_c, "pierflow", plain_c);
+    viz_bench.draw_failures(cases_c, "pierflow-shielded", saved_c);
+
+# %% [markdown]
 # ## Exercises
 #
 # 1. Rerun the live benchmark with 500 cases.  Which differences between controllers survive the

@@ -278,6 +278,22 @@ print(r.outcome, f"| {len(inj['dropped_frames'])} frames dropped, {len(inj['late
 vd.plot_timing(r, 0.0, 3.0, title="10 % frames lost, 20 % plans +300 ms, 5 cm range noise");
 
 # %% [markdown]
+# ### The safety filter on the robot side
+#
+# Chapter 06's safety filter belongs on the robot, not in the planner: the chassis loop runs it at 20 Hz
+# on each command it takes from the buffer, with the robot's state and the newest LiDAR tracks moved on at
+# their estimated velocities (`deploy.deploy` does this for any `<name>-shielded` controller).  When
+# frames stop coming (more than one frame period and a tick without a perceived frame), the filter may
+# still slow the robot down but never commands a faster speed than the chunk does: `capped` counts the
+# commands it had to scale back.  Each scenario under each fault, without and with the filter:
+
+# %%
+if main == "pierflow":
+    frows = deploy.run_filter_table(main, faults=book.scale(deploy.table.FILTER_FAULTS, (None, "lidar-drop=0.4")),
+                                    scenarios=book.scale(tuple(deploy.SCENARIOS), ("multi-dynamic",)))
+    display(Markdown(deploy.filter_markdown(frows)))
+
+# %% [markdown]
 # ## 7 · The policy as an artifact a robot can load
 #
 # A robot does not run this package.  `python -m pierflow export --controller pierflow --out DIR` writes

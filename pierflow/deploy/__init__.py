@@ -25,9 +25,16 @@ from .latency_models import EDGE_TABLE, Constant, LatencyModel, ShiftedLogNormal
 from .loop import FRAME_PERIOD, PHASE, deploy
 from .result import DeployResult
 from .scenarios import DEPLOY_MAX_TIME, SCENARIOS, scenario
-from .table import TABLE_CONTROLLERS, run_table, table_markdown, write_table
+from .table import (
+           TABLE_CONTROLLERS,
+           filter_markdown,
+           run_filter_table,
+           run_table,
+           table_markdown,
+           write_table,
+)
 
 __all__ = ["CommandBuffer", "DeployError", "Faults", "parse_faults", "EDGE_TABLE", "Constant", "LatencyModel",
            "ShiftedLogNormal", "edge_model", "latency_model", "FRAME_PERIOD", "PHASE", "deploy", "DeployResult",
            "DEPLOY_MAX_TIME", "SCENARIOS", "scenario", "TABLE_CONTROLLERS", "run_table", "table_markdown",
-           "write_table"]
+           "write_table", "run_filter_table", "filter_markdown"]

@@ -21,6 +21,7 @@ from statistics import NormalDist
 
 import numpy as np
 
+from ..registry import unshielded
 from .errors import DeployError
 
 
@@ -156,6 +157,6 @@ def latency_model(spec, controller: str, scenario_name: str | None = None) -> La
         return spec
     if spec == "live":
         return Live()
-    if spec == "edge":
-        return edge_model(controller, scenario_name)
+    if spec == "edge":       # a shielded planner is its controller's: the filter runs on the robot side
+        return edge_model(unshielded(controller), scenario_name)
     raise DeployError(f"unknown latency source {spec!r}; use 'live' or 'edge'")

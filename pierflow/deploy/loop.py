@@ -145,6 +145,7 @@ class _Episode:
         self.inflight: list[dict] = []      # plans computed but not yet usable, by t_ready
         self.next_frame, self.busy_until = phase, -math.inf
         self.prev = self._world()           # the world at the previous tick (at t = 0: the start)
+        self.last_perceived = (np.zeros((0, 5)), -math.inf)     # the newest perceived obstacles, their frame
         self.plans, self.trace, self.frames, self.details = [], [], [], []
         self.lat_ms, self.comp_ms, self.perc_ms, self.commands = [], [], [], []
         self.traj, self.obst_hist = [np.r_[0.0, self.sim.state[0]]], [self.prev[1].copy()]
@@ -185,6 +186,7 @@ class _Episode:
             self.injected["dropped_frames"].append(round(tf, 4))
             return
         est = self._perceive(tf, state_f, truth, rec)
+        self.last_perceived = (est, tf)
         if tf < self.busy_until - EPS:
             rec["status"] = "busy"
             self.counts["busy_frames"] += 1
@@ -268,7 +270,10 @@ class _Episode:
         else:
             age = round(t - self.buf.t_frame, 6)
             self.plans[pid]["executed"] += 1
-        self.sim.step(np.asarray(u, float)[None])
+        if pid is not None and self.ctrl.filters:     # a safety filter, on the robot at 20 Hz
+            self.sim.send(self.ctrl, np.asarray(u, float)[None], perceived=self._tracks(t), cap=self._stale(t))
+        else:
+            self.sim.step(np.asarray(u, float)[None])
         executed = self.sim.u_prev[0].copy()           # the command as the chassis took it (saturated)
         self.trace.append({"t": round(t, 6), "pose": [round(float(x), 5) for x in now[0][:3]],
                            "command": [round(float(x), 5) for x in executed], "plan_age_s": age,
@@ -280,6 +285,18 @@ class _Episode:
         self.obst_hist.append(self.sim.obstacles[0][self.sim.mask[0]].copy())
         if self.progress is not None:
             self.progress(1)
+
+    def _tracks(self, t: float):
+        """The robot side's obstacles at tick ``t``: the newest perceived ones, moved on at their
+        estimated velocities from their frame to ``t`` (a ``(1, n, 5)`` array and its mask)."""
+        est, tf = self.last_perceived
+        est = np.asarray(est, float).reshape(-1, 5).copy()
+        est[:, :2] += est[:, 2:4] * max(t - tf, 0.0)
+        return est[None], np.ones((1, len(est)), bool)
+
+    def _stale(self, t: float) -> bool:
+        """True when no LiDAR frame was perceived in the last frame period (dropped frames)."""
+        return t - self.last_perceived[1] > FRAME_PERIOD + DT + EPS
 
     def _result(self) -> DeployResult:
         self.counts["stale_dropped"] = self.buf.stale

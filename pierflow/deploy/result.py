@@ -66,4 +66,5 @@ class DeployResult(EpisodeResult):
                 "mean_latency_ms": lat["mean"], "max_latency_ms": lat["max"],
                 "brake_ticks": self.counts["brake_ticks"], "stale_dropped": self.counts["stale_dropped"],
                 "perception_centre_err_mean_m": self.perception["pos_err_m"]["mean"],
-                "perception_vel_err_mean_mps": self.perception["vel_err_mps"]["mean"]}
+                "perception_vel_err_mean_mps": self.perception["vel_err_mps"]["mean"],
+                "filter": self.filter}

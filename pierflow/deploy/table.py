@@ -92,3 +92,36 @@ def _write_scene(sname, ctrl, cname: str, latency, seed, html) -> Path:
     from . import scene
     r = deploy(sname, ctrl, latency=latency, seed=seed, keep_plans=True, controller_name=cname)
     return scene.write_html(r, scenario(sname), html)
+
+
+FILTER_FAULTS = (None, "lidar-drop=0.4", "latency-spike=0.2:300", "noise=0.05")
+
+
+def run_filter_table(controller: str = "pierflow", faults=FILTER_FAULTS, scenarios=tuple(SCENARIOS),
+                     latency="edge", seed: int = 1) -> list[dict]:
+    """The four scenarios under each fault spec, ``controller`` without and with the safety filter on
+    the robot side (``<controller>-shielded``): outcome, clearance, and what the filter did."""
+    plain, shielded = load_controller(controller), load_controller(f"{controller}-shielded")
+    rows = []
+    for spec in faults:
+        for sname in scenarios:
+            a, b = (deploy(sname, c, latency=latency, faults=spec, seed=seed) for c in (plain, shielded))
+            f = b.filter or {}
+            rows.append({"scenario": sname, "faults": spec or "none", "outcome": a.outcome,
+                         "min_clearance_m": a.min_clearance_m, "shielded_outcome": b.outcome,
+                         "shielded_min_clearance_m": b.min_clearance_m, "changed": f.get("changed", 0),
+                         "commands": f.get("commands", 0), "capped": f.get("capped", 0),
+                         "dropped_frames": b.counts["dropped_frames"]})
+    return rows
+
+
+def filter_markdown(rows) -> str:
+    """``run_filter_table`` as markdown."""
+    lines = ["| Scenario | Faults | Outcome | Min clearance (m) | + filter: outcome | min clearance (m) "
+             "| commands changed | capped (stale perception) |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        c0 = "-" if r["min_clearance_m"] is None else f"{r['min_clearance_m']:.3f}"
+        c1 = "-" if r["shielded_min_clearance_m"] is None else f"{r['shielded_min_clearance_m']:.3f}"
+        lines.append(f"| {r['scenario']} | {r['faults']} | {r['outcome']} | {c0} | {r['shielded_outcome']} | {c1} | "
+                     f"{r['changed']} of {r['commands']} | {r['capped']} |")
+    return "\n".join(lines) + "\n"

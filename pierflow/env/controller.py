@@ -86,6 +86,9 @@ class Controller:
     # benchmark then runs the learned controller in lockstep); False when a decision depends on the
     # other rows of its batch (a noise stream shared by the batch): the benchmark runs it episode by episode
     lockstep_exact = True
+    # True for a safety filter (``pierflow.policies.shield``): the runners then pass every executed
+    # command through ``filter_commands`` at the chassis rate and count what it changed
+    filters = False
 
     def reset(self, scenario=None) -> None:
         """Forget everything about the previous episode (warm starts, memories)."""
@@ -96,6 +99,12 @@ class Controller:
     def plan_batch(self, view: View) -> np.ndarray:
         """Chunks ``(N, H, 3)`` for a batched view; default: one ``plan`` per episode."""
         return np.stack([self.plan(view.item(i)).chunk for i in range(len(view))])
+
+    def filter_commands(self, state, obstacles, mask, u) -> np.ndarray:
+        """The commands ``(N, 3)`` sent to the chassis this step, given the world ``state (N, 6)``,
+        the perceived ``obstacles (N, n, 5)`` with ``mask (N, n)``, and the chunk's commands ``u``.
+        Default: ``u`` unchanged; a safety filter overrides it."""
+        return u
 
     def network_forward(self, view: View):
         """Learned controllers: the bare network call of one decision (for latency)."""

@@ -36,6 +36,7 @@ OUTCOMES = ("success", "collision", "timeout")
 LAG = 1.0 - math.exp(-DT / TAU_V)
 FREEZE_WINDOW_S = 3.0
 FREEZE_SPEED = 0.05
+FILTER_STATS = ("commands", "changed", "dv_sum", "dv_max", "stops", "capped")
 
 
 def saturate(u):
@@ -118,6 +119,8 @@ class BatchSim:
         self._update_clearance(self.state[:, :2], self.state[:, :2], self.obstacles, self.obstacles,
                                self.mask, np.ones(n, bool))
         self.speed_hist: list[np.ndarray] = []
+        # what a safety filter did to the executed commands (``send``): counts and |change| in m/s
+        self.filtered = {k: np.zeros(n) for k in FILTER_STATS}
 
     def __len__(self):
         return len(self.scenarios)
@@ -175,6 +178,49 @@ class BatchSim:
         self.done[idx[fin]] = True
         return idx[fin]
 
+    def send(self, controller: Controller, u, perceived=None, cap: bool = False) -> np.ndarray:
+        """Step with commands ``u (N, 3)`` after the controller's 20 Hz filter (``filter_commands``:
+        a safety filter on the current state and obstacles; unchanged for other controllers), and
+        count per episode what the filter changed against the saturated command.
+
+        ``perceived`` ``(obstacles (N, n, 5), mask (N, n))`` replaces the true obstacles (the
+        deployment's LiDAR tracks); ``cap`` scales a filtered command down to the chunk's speed
+        (the deployment, when perception is stale: the filter must not speed the robot up on
+        obstacles it no longer sees)."""
+        if not controller.filters:
+            return self.step(u)
+        act = np.flatnonzero(self.active)
+        u = np.array(u, dtype=float)
+        raw = u[act]
+        obst, mask = perceived if perceived is not None else (self.obstacles[act], self.mask[act])
+        safe = np.array(controller.filter_commands(self.state[act], obst, mask, raw), dtype=float)
+        base = saturate(raw)
+        if cap:
+            speed, limit = np.linalg.norm(safe[:, :2], axis=1), np.linalg.norm(base[:, :2], axis=1)
+            over = speed > limit
+            safe[over, :2] *= (limit[over] / speed[over])[:, None]
+            self.filtered["capped"][act[over]] += 1
+        dv = np.linalg.norm(safe[:, :2] - base[:, :2], axis=1)
+        f = self.filtered
+        f["commands"][act] += 1
+        f["changed"][act] += np.any(np.abs(safe - base) > 1e-9, axis=1)
+        f["dv_sum"][act] += dv
+        f["dv_max"][act] = np.maximum(f["dv_max"][act], dv)
+        f["stops"][act] += ~np.all(np.isfinite(raw), axis=1)
+        u[act] = safe
+        return self.step(u)
+
+    def filter_record(self, i: int) -> dict | None:
+        """Episode ``i``'s filter counts (``send``), or ``None`` when no filter ran."""
+        if not self.filtered["commands"][i]:
+            return None
+        f = {k: float(v[i]) for k, v in self.filtered.items()}
+        rec = {"commands": int(f["commands"]), "changed": int(f["changed"]), "stops": int(f["stops"]),
+               "dv_sum": round(f["dv_sum"], 6), "dv_max": round(f["dv_max"], 6)}
+        if f["capped"]:
+            rec["capped"] = int(f["capped"])        # the deployment's stale-perception cap acted
+        return rec
+
     def frozen(self, i: int) -> bool:
         """Whether episode ``i`` timed out while (nearly) standing still: the freezing robot."""
         if self.outcome[i] != "timeout":
@@ -189,7 +235,7 @@ class BatchSim:
         return (cls or EpisodeResult)(scenario=self.scenarios[i].id, outcome=str(self.outcome[i]),
                              time_s=float(self.t[i]), path_m=float(self.path[i]),
                              min_clearance_m=float(clear) if np.isfinite(clear) else None,
-                             frozen=self.frozen(i), **extra)
+                             frozen=self.frozen(i), filter=self.filter_record(i), **extra)
 
 
 @dataclass
@@ -202,17 +248,19 @@ class EpisodeResult:
     path_m: float
     min_clearance_m: float | None
     frozen: bool = False
+    filter: dict | None = None      # a safety filter's counts (``BatchSim.send``), None without one
     latency_ms: list = field(default_factory=list)
     trajectory: np.ndarray | None = None
     commands: np.ndarray | None = None
     plans: list = field(default_factory=list)
 
     def row(self, controller: str) -> dict:
-        """The per-episode row of the results JSON (DESIGN.md)."""
+        """The per-episode row of the results JSON (DESIGN.md); ``filter`` only for a filtered controller."""
+        extra = {"filter": self.filter} if self.filter else {}
         return {"controller": controller, "scenario": self.scenario, "outcome": self.outcome,
                 "time_s": round(self.time_s, 4), "path_m": round(self.path_m, 4),
                 "min_clearance_m": None if self.min_clearance_m is None else round(self.min_clearance_m, 4),
-                "frozen": self.frozen}
+                "frozen": self.frozen, **extra}
 
 
 @dataclass
@@ -261,7 +309,7 @@ def run_episode(scenario, controller: Controller, execute_steps: int | None = No
         if h.after_plan:
             h.after_plan(sim, view, plan, ms)
         for u in np.asarray(plan.chunk)[:E_]:
-            sim.step(u[None])
+            sim.send(controller, u[None])
             traj.append(np.r_[sim.t[0], sim.state[0]])
             cmds.append(sim.u_prev[0].copy())
             if sim.done[0]:
@@ -288,7 +336,7 @@ def run_batch(scenarios, controller: Controller, execute_steps: int | None = Non
             idx = np.flatnonzero(sim.active)
             chunks = np.zeros((n, E_, 3))
             chunks[idx] = np.asarray(controller.plan_batch(sim.view(idx)))[:, :E_]
-        fin = sim.step(chunks[:, k % E_])
+        fin = sim.send(controller, chunks[:, k % E_])
         if progress is not None and len(fin):
             progress(len(fin))
         k += 1

@@ -9,6 +9,7 @@
 * ``candidates`` (beyond the paper): the number M in {1, 2, 4, 8} of parallel latent
   candidates scored by the feasibility selector (Eq. 10).
 * ``selector`` (beyond the paper): the selector on, or off (always the noise-mean candidate).
+* ``shield`` (beyond the paper): the safety filter (``pierflow.policies.shield``) off, or on.
 
 Every variant is the reference controller with one setting changed (M = 2, k = 1, E = 2,
 selector on); it runs the same scenarios in lockstep (``bench.evaluate``) and is timed by the
@@ -27,13 +28,15 @@ from ..config import quick_or
 from ..env import protocol as protocols
 from ..errors import PierflowError
 from ..io import atomic_write_json, read_json
+from ..registry import load_controller, unshielded
+from ..threads import set_threads
 from . import bench
 from . import latency as lat
 from .stats import machine_info
 
 STEPS = (1, 5, 10, 15, 20)
 CANDIDATES = (1, 2, 4, 8)
-GROUPS = ("steps", "physics", "candidates", "selector")
+GROUPS = ("steps", "physics", "candidates", "selector", "shield")
 REFERENCE = {"M": M_REF, "k": 1, "use_selector": True}
 
 
@@ -50,6 +53,9 @@ def variants(groups=GROUPS, steps=STEPS, candidates=CANDIDATES):
     if "selector" in groups:
         out["selector"] = [("selector off", "pierflow", dict(REFERENCE, use_selector=False), {"selector": False}),
                            ("selector on", "pierflow", dict(REFERENCE), {"selector": True})]
+    if "shield" in groups:
+        out["shield"] = [("no filter", "pierflow", dict(REFERENCE), {"shield": False}),
+                         ("safety filter", "pierflow-shielded", dict(REFERENCE), {"shield": True})]
     return out
 
 
@@ -78,8 +84,8 @@ def run(scenarios, source: dict, groups=GROUPS, steps=STEPS, candidates=CANDIDAT
         rows = []
         for label, name, kwargs, extra in items:
             kw = dict(kwargs)
-            if checkpoints.get(name):
-                kw["checkpoint"] = str(checkpoints[name])
+            if checkpoints.get(unshielded(name)):
+                kw["checkpoint"] = str(checkpoints[unshielded(name)])
             key = json.dumps([name, kw], sort_keys=True)
             if key not in cache:
                 cache[key] = _saved(parts_dir, key, lambda: _variant(name, kw, scenarios, proto, latency_queries,
@@ -105,10 +111,10 @@ def _variant(name, kw, scenarios, proto, latency_queries, batch_size, progress, 
     summary = bench.summarize(eps)
     summary.update(info)
     if latency_queries:
-        before = lat.set_threads(None)
-        ctrl = lat.load(name, **kw)
+        before = set_threads(None)
+        ctrl = load_controller(name, **kw)
         block = lat.controller_block(ctrl, latency_queries, threads=1)
-        lat.set_threads(before)
+        set_threads(before)
         summary["latency_ms"], summary["network_ms"] = block["latency_ms"], block["network_ms"]
         ck = getattr(ctrl, "checkpoint_config", None)
         if isinstance(ck, dict) and ck.get("sha256"):
@@ -160,7 +166,7 @@ def _ints(text: str) -> tuple[int, ...]:
 
 
 def add_cli(sub) -> None:
-    p = sub.add_parser("ablate", help="PIER-Flow ablations: steps k, physics loss, candidates M, selector",
+    p = sub.add_parser("ablate", help="PIER-Flow ablations: steps k, physics loss, candidates M, selector, safety filter",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--episodes", type=int, default=None, help="evaluation-family cases (default 2000; quick 50)")
     p.add_argument("--seed", type=int, default=0, help="first evaluation-family index")

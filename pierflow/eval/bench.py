@@ -43,7 +43,8 @@ from ..env.scenarios import suite
 from ..env.sim import OUTCOMES, run_batch, run_episode
 from ..errors import PierflowError
 from ..io import atomic_write_json, read_json
-from ..registry import parse_names
+from ..registry import load_controller, parse_names
+from ..threads import set_threads
 from . import latency as lat
 from .stats import machine_info, summarize_ms, wilson
 
@@ -121,7 +122,7 @@ def available(names, **kwargs) -> list[str]:
     ok = []
     for name in names:
         try:
-            lat.load(name, **kwargs.get(name, {}))
+            load_controller(name, **kwargs.get(name, {}))
             ok.append(name)
         except PierflowError as exc:
             print(f"{name}: not available ({exc})")
@@ -136,7 +137,7 @@ def rerun(rows, name: str, controller_kwargs: dict | None = None, protocol=None)
     ``protocol`` is the one the results were run under (default ``paper``).
     """
     proto = protocols.get(protocol)
-    ctrl = lat.load(name, **protocol_kwargs(name, controller_kwargs or {}, proto))
+    ctrl = load_controller(name, **protocol_kwargs(name, controller_kwargs or {}, proto))
     scen = proto.apply([scenario_from_id(r["scenario"]) for r in rows])
     return scen, [run_episode(s, ctrl, keep_plans=True, protocol=proto) for s in scen]
 
@@ -149,8 +150,8 @@ _WORKER = {}
 
 def _worker_init(name, kwargs, threads, protocol):
     if "torch" in sys.modules:      # forked from a parent that uses torch: one thread each
-        lat.set_threads(threads)
-    _WORKER["controller"] = lat.load(name, **kwargs)
+        set_threads(threads)
+    _WORKER["controller"] = load_controller(name, **kwargs)
     _WORKER["name"] = name
     _WORKER["protocol"] = protocol
 
@@ -181,27 +182,27 @@ def evaluate(name: str, scenarios, workers: int = 2, controller_kwargs: dict | N
     episodes (goal tolerance, robot radius); the scenarios carry its time limit already.
     """
     kwargs = dict(controller_kwargs or {})
-    before = lat.set_threads(None)
-    lat.set_threads(threads)
+    before = set_threads(None)
+    set_threads(threads)
     try:
         return _evaluate(name, scenarios, workers, kwargs, mode, batch_size, progress,
                          protocols.get(protocol))
     finally:
-        lat.set_threads(before)
+        set_threads(before)
 
 
 def _evaluate(name, scenarios, workers, kwargs, mode, batch_size, progress, protocol):
     t0 = time.perf_counter()
     if mode == "auto":
-        probe = lat.load(name, **kwargs)
+        probe = load_controller(name, **kwargs)
         mode = LEARNED_MODE if probe.learned and probe.lockstep_exact else NON_LEARNED_MODE
     else:
         probe = None
     bar = _progress_bar(len(scenarios), name, progress)
-    info = {"mode": mode, "threads": lat.set_threads(None)}
+    info = {"mode": mode, "threads": set_threads(None)}
     plan_ms: list = []
     if mode == "lockstep":
-        ctrl = probe or lat.load(name, **kwargs)
+        ctrl = probe or load_controller(name, **kwargs)
         rows = []
         size = batch_size or len(scenarios)
         for i in range(0, len(scenarios), size):
@@ -210,7 +211,7 @@ def _evaluate(name, scenarios, workers, kwargs, mode, batch_size, progress, prot
             rows += [r.row(name) for r in res]
         info["batch_size"] = size
     elif mode == "sequential" or (mode == "parallel" and workers <= 1):
-        ctrl = probe or lat.load(name, **kwargs)
+        ctrl = probe or load_controller(name, **kwargs)
         rows = []
         for s in scenarios:
             r = run_episode(s, ctrl, protocol=protocol)
@@ -267,7 +268,26 @@ def summarize(rows) -> dict:
     succ = [r for r in rows if r["outcome"] == "success"]
     out["success_time_s"] = round(float(np.mean([r["time_s"] for r in succ])), 4) if succ else None
     out["success_path_m"] = round(float(np.mean([r["path_m"] for r in succ])), 4) if succ else None
+    filt = filter_summary(rows)
+    if filt:
+        out["filter"] = filt
     return out
+
+
+def filter_summary(rows) -> dict | None:
+    """How often a safety filter acted over these episodes (the rows' ``filter`` counts): the share
+    of executed commands it changed, the mean change of a changed command and the largest, in m/s,
+    and the stops it commanded on non-finite input; ``None`` for a row without a filter."""
+    recs = [r["filter"] for r in rows if r.get("filter")]
+    if not recs:
+        return None
+    n = sum(f["commands"] for f in recs)
+    changed = sum(f["changed"] for f in recs)
+    return {"commands": n, "changed": changed, "changed_share": round(changed / n, 6) if n else 0.0,
+            "episodes_changed": sum(f["changed"] > 0 for f in recs),
+            "mean_change_mps": round(sum(f["dv_sum"] for f in recs) / changed, 6) if changed else 0.0,
+            "max_change_mps": round(max(f["dv_max"] for f in recs), 6),
+            "stops": sum(f["stops"] for f in recs)}
 
 
 # ----------------------------------------------------------------------------------------
@@ -304,13 +324,13 @@ def run(names, scenarios, source: dict, workers: int = 2, latency_queries: int |
         summary = summarize(rows)
         summary.update(info)
         if latency_queries:
-            before = lat.set_threads(None)
-            ctrl = lat.load(name, **kwargs)
+            before = set_threads(None)
+            ctrl = load_controller(name, **kwargs)
             block = lat.controller_block(ctrl, latency_queries, threads=latency_threads)
             ck = getattr(ctrl, "checkpoint_config", None)
             if isinstance(ck, dict) and ck.get("sha256"):
                 summary["weights_sha256"] = ck["sha256"][:12]
-            lat.set_threads(before)
+            set_threads(before)
             summary["latency_ms"] = block["latency_ms"]
             summary["network_ms"] = block["network_ms"]
             summary["latency_threads"] = block["threads"]
@@ -330,7 +350,7 @@ def run(names, scenarios, source: dict, workers: int = 2, latency_queries: int |
                 f"{100 * summary['collision_rate']:.2f} %  timeout {100 * summary['timeout_rate']:.2f} % "
                 f"(frozen {summary['frozen']})  clearance {summary['min_clearance_m']} m{lt}  "
                 f"[{summary['episodes']} episodes, {summary['mode']}, {summary['wall_s']:.1f} s]")
-    doc["machine"]["torch_threads"] = lat.set_threads(None)
+    doc["machine"]["torch_threads"] = set_threads(None)
     return doc
 
 

@@ -31,6 +31,8 @@ from __future__ import annotations
 import argparse
 import time
 
+import numpy as np
+
 from ..env import protocol as protocols
 from ..env.controller import Controller
 from ..env.scenarios import sample
@@ -43,16 +45,6 @@ from ..threads import set_threads  # noqa: F401  (lat.set_threads: the benchmark
 from .stats import machine_info, summarize_ms
 
 WARMUP_MIN = 20
-
-
-def load(name: str, **kwargs) -> Controller:
-    """``load_controller`` with a one-line error when a controller's module or weights are missing."""
-    try:
-        return load_controller(name, **kwargs)
-    except ModuleNotFoundError as exc:
-        raise PierflowError(f"controller {name!r} is not available ({exc})") from None
-    except FileNotFoundError as exc:
-        raise PierflowError(f"controller {name!r}: {exc}") from None
 
 
 def measure(controller: Controller, queries: int = 300, warmup: int = WARMUP_MIN, seed: int = 0,
@@ -97,6 +89,8 @@ def _timed_decision(controller: Controller, network: bool, warmup: int, rec: dic
         t0 = perf()
         plan = controller.plan(view)
         t_plan = perf() - t0
+        if controller.filters:        # a safety filter: its 20 Hz calls for the E commands of this chunk
+            t_plan += _filter_time(controller, view, plan)
         if network and not rec["flip"]:
             t0 = perf()
             controller.network_forward(view)
@@ -109,6 +103,16 @@ def _timed_decision(controller: Controller, network: bool, warmup: int, rec: dic
         rec["decisions"] += 1
         return plan
     return decide
+
+
+def _filter_time(controller: Controller, view, plan) -> float:
+    """Seconds the safety filter takes on the commands executed from ``plan`` (one call per
+    20 Hz step, on the state of the view), so a shielded row's latency is decision plus filter."""
+    one = (view.state[None], view.obstacles[None], view.mask[None])
+    t0 = time.perf_counter()
+    for u in np.asarray(plan.chunk)[:controller.execute_steps]:
+        controller.filter_commands(*one, u[None])
+    return time.perf_counter() - t0
 
 
 def controller_block(controller: Controller, queries: int, warmup: int = WARMUP_MIN, seed: int = 0,
@@ -130,7 +134,7 @@ def controller_block(controller: Controller, queries: int, warmup: int = WARMUP_
 def protocol(queries: int, warmup: int, seed: int, threads) -> dict:
     return {"queries": queries, "warmup": max(warmup, WARMUP_MIN), "family": "eval", "seed": seed,
             "threads": threads, "timer": "time.perf_counter",
-            "query": "controller.plan(view): one decision, single query, along closed-loop episodes "
+            "query": "controller.plan(view): one decision, single query (a shielded row adds its filter calls), along closed-loop episodes "
                      "driven by the controller itself",
             "network": "controller.network_forward(view) on the same views, interleaved"}
 
@@ -143,7 +147,7 @@ def run(names, queries: int = 300, warmup: int = WARMUP_MIN, seed: int = 0, thre
     doc = {"version": 1, "machine": machine_info(),
            "protocol": {**proto.to_dict(), **protocol(queries, warmup, seed, threads)}, "controllers": {}}
     for name in names:
-        ctrl = load(name, **controller_kwargs.get(name, {}))
+        ctrl = load_controller(name, **controller_kwargs.get(name, {}))
         block = controller_block(ctrl, queries, warmup, seed, threads, protocol=proto)
         doc["controllers"][name] = block
         if log:

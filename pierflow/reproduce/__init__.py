@@ -36,8 +36,9 @@ __all__ = ["PIPELINE_VERSION", "PROFILES", "ReproduceError", "Step", "digest", "
 MODELS = ("pierflow", "bc", "pierflow-action-only", "ddpm")      # the order they are trained in
 CONTROLLERS = PAPER_CONTROLLERS
 # every row of the shipped Table II: the paper's six and the variants beside them
-TABLE_ROWS = ("mpc", "mpc-single-start", "cbf", "cbf-half-margin", "bc", "ddpm", "ddim", "pierflow", "pierflow-fp32")
-DEPLOY_CONTROLLERS = ("pierflow", "mpc", "cbf", "ddim")
+TABLE_ROWS = ("mpc", "mpc-single-start", "cbf", "cbf-half-margin", "bc", "ddpm", "ddim", "pierflow", "pierflow-fp32",
+              "pierflow-shielded", "bc-shielded", "ddim-shielded", "ddpm-shielded")
+DEPLOY_CONTROLLERS = ("pierflow", "pierflow-shielded", "mpc", "cbf", "ddim")
 DEFAULT_PROFILE = "reference"
 _RECIPE = {"batch_size": 512, "lr": 1e-3, "train_seed": 0}
 _ABLATE = {"steps": [1, 5, 10, 15, 20], "candidates": [1, 2, 4, 8]}
@@ -55,7 +56,7 @@ PROFILES = {
               "protocol": "paper"},
     # the shipped recipe: every model selected by its closed loop on 500 val-family cases every 10 epochs,
     # stopped once two checks in a row find nothing better (data/README: how the epochs were chosen)
-    "full": {"rollouts": 2000, "collect_seed": 0, "epochs": 40, "ddpm_epochs": 40, **_RECIPE, "ddpm_lr": 1e-3,
+    "full": {"rollouts": 2000, "collect_seed": 0, "epochs": 100, "ddpm_epochs": 50, **_RECIPE, "ddpm_lr": 1e-3,
              "select": "closed-loop", "closed_loop_every": 10, "closed_loop_cases": 500, "patience": 20,
              "tau_zero_frac": 0.3, "ema": 0.0,
              "controllers": list(TABLE_ROWS), "episodes": 2000, "eval_seed": 0, "latency_queries": 200,
@@ -97,7 +98,8 @@ def _bench_shipped(root, cfg, log) -> dict:
                         log=log, protocol=cfg["protocol"])
         paths = {"results": step.dir / "benchmark.json", "table": step.dir / "benchmark.md",
                  "figure": step.dir / "success_vs_latency.png"}
-        bench.write_outputs(bench.check_results(doc), paths["results"], paths["table"], paths["figure"], log=log)
+        from ..viz.outputs import write_benchmark
+        write_benchmark(bench.check_results(doc), paths["results"], paths["table"], paths["figure"], log=log)
         return {k: str(v) for k, v in paths.items()}
 
     return run_step(step, work, log)

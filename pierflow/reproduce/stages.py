@@ -11,12 +11,14 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..eval.bench import EVALUATION_VERSION
-from ..registry import LEARNED
+from ..registry import LEARNED, SHIELDED
+from ..viz.outputs import write_ablations, write_benchmark, write_deploy_table
 from .steps import Step, run_step
 
 # which trained model each learned controller drives
-CHECKPOINT_OF = {"pierflow": "pierflow", "pierflow-fp32": "pierflow", "pierflow-action-only": "pierflow-action-only",
-                 "bc": "bc", "ddpm": "ddpm", "ddim": "ddpm"}
+_MODEL_OF = {"pierflow": "pierflow", "pierflow-fp32": "pierflow", "pierflow-action-only": "pierflow-action-only",
+             "bc": "bc", "ddpm": "ddpm", "ddim": "ddpm"}
+CHECKPOINT_OF = {**_MODEL_OF, **{s: _MODEL_OF[n] for s, n in SHIELDED.items()}}
 TORCH_LATENCY = ("bc", "ddpm", "ddim", "pierflow")   # the float32-torch latency run (the int8 one has all)
 ROW_PARTS = 8       # a Table II row that may run in parts does, each saved (an MPC row takes ~50 min)
 
@@ -154,8 +156,8 @@ def _episode_wise(name: str, kwargs: dict) -> bool:
     in parts: the rows run episode by episode (MPC, CBF, the diffusion policies) and the int8
     lockstep ones (one query per network call, ``ort_backend.PerQuerySession``).  Float32 torch
     lockstep rows run whole: a batched matrix product may round differently from a smaller one."""
-    from ..eval import latency as lat
-    ctrl = lat.load(name, **kwargs.get(name, {}))
+    from ..registry import load_controller
+    ctrl = load_controller(name, **kwargs.get(name, {}))
     lockstep = ctrl.learned and ctrl.lockstep_exact        # how bench.evaluate runs it
     return not lockstep or getattr(ctrl, "backend", "torch") == "onnx-int8"
 
@@ -227,7 +229,7 @@ def table(root, rows: dict, latency_rec: dict | None, log) -> dict:
             doc = bench.with_latency(doc, read_json(lat_path, "latency results"), source="latency.json")
         paths = {"results": step.dir / "benchmark.json", "table": step.dir / "benchmark.md",
                  "figure": step.dir / "success_vs_latency.png"}
-        bench.write_outputs(bench.check_results(doc), paths["results"], paths["table"], paths["figure"], log=log)
+        write_benchmark(bench.check_results(doc), paths["results"], paths["table"], paths["figure"], log=log)
         return {k: str(v) for k, v in paths.items()}
 
     return run_step(step, work, log)
@@ -253,7 +255,7 @@ def ablate(root, cfg, models: dict, log) -> dict:
                              parts_dir=step.dir / "parts")      # an interrupted ablation resumes by variant
         paths = {"results": step.dir / "ablations.json", "table": step.dir / "ablations.md",
                  "figure": step.dir / "ablations.png"}
-        run_ablate.write_outputs(doc, paths["results"], paths["table"], paths["figure"], log=log)
+        write_ablations(doc, paths["results"], paths["table"], paths["figure"], log=log)
         return {**{k: str(v) for k, v in paths.items()}, "wall_s_all_runs": doc["variants_wall_s"]}
 
     return run_step(step, work, log)
@@ -269,12 +271,12 @@ def deploy(root, cfg, models: dict, log) -> dict:
                     f"--out {step.dir}/table.json --html {step.dir}/scene.html")
 
     def work(step):
-        from ..deploy.table import run_table, write_table
+        from ..deploy.table import run_table
         from ..registry import load_controller
         ctrls = [load_controller(n, checkpoint=models[CHECKPOINT_OF[n]][0]) if n in LEARNED else n for n in names]
         res = run_table(ctrls, latency="edge", seed=0, log=log)
         out = step.dir / "table.json"
-        write_table(res, out, "edge", 0, html=step.dir / "scene.html", log=log)
+        write_deploy_table(res, out, "edge", 0, html=step.dir / "scene.html", log=log)
         return {"results": str(out), "table": str(out.with_suffix(".md")), "scene": str(step.dir / "scene.html"),
                 "latency_cdf": str(step.dir / "latency_cdf.png"), "trajectories": str(step.dir / "trajectories.png")}
 

@@ -21,8 +21,10 @@ PAPER_TABLE4 = {"pierflow-action-only": (98.10, 0.10, 1.80), "pierflow": (98.85,
 LABELS = {"mpc": "MPC", "cbf": "CBF", "bc": "BC-MLP", "ddpm": "DDPM", "ddim": "DDIM",
           "pierflow": "PIER-Flow", "pierflow-action-only": "Action-only RF", "goal": "Go-to-goal",
           "mpc-single-start": "MPC (single start)", "cbf-half-margin": "CBF (margin d_safe/2)",
-          "pierflow-fp32": "PIER-Flow (float32)"}
-ORDER = ["mpc", "mpc-single-start", "cbf", "cbf-half-margin", "bc", "ddpm", "ddim", "pierflow"]
+          "pierflow-fp32": "PIER-Flow (float32)", "pierflow-shielded": "PIER-Flow + filter",
+          "bc-shielded": "BC-MLP + filter", "ddim-shielded": "DDIM + filter", "ddpm-shielded": "DDPM + filter"}
+ORDER = ["mpc", "mpc-single-start", "cbf", "cbf-half-margin", "bc", "ddpm", "ddim", "pierflow",
+         "bc-shielded", "ddpm-shielded", "ddim-shielded", "pierflow-shielded"]
 COLORS = {"mpc": "tab:gray", "cbf": "tab:orange", "bc": "tab:purple", "ddpm": "tab:brown",
           "ddim": "tab:pink", "pierflow": "tab:blue", "pierflow-action-only": "tab:cyan",
           "goal": "tab:olive", "mpc-single-start": "0.55", "cbf-half-margin": "tab:red",
@@ -255,11 +257,12 @@ def plot_variants(abl, key: str, xlabel: str, ax=None):
 def figure_ablations(abl):
     """All ablation panels in one figure."""
     import matplotlib.pyplot as plt
-    keys = [k for k in ("steps", "physics", "candidates", "selector") if abl.get(k)]
+    keys = [k for k in ("steps", "physics", "candidates", "selector", "shield") if abl.get(k)]
     fig, axes = plt.subplots(1, len(keys), figsize=(5.2 * len(keys), 4.4), squeeze=False)
     titles = {"physics": ("training loss", "Physics-informed loss (Table IV)"),
               "candidates": ("parallel candidates M", "Candidate count M"),
-              "selector": ("feasibility selector", "Selector on / off")}
+              "selector": ("feasibility selector", "Selector on / off"),
+              "shield": ("safety filter on the executed commands", "Safety filter off / on")}
     for ax, key in zip(axes[0], keys):
         if key == "steps":
             plot_steps(abl, ax)
@@ -277,7 +280,8 @@ def ablation_markdown(abl) -> str:
             else "before protocols existed: 15 s limit")
     out = [f"Ablations on {abl['scenarios']['count']} scenarios ({abl['scenarios']['source']}; {rule}).", ""]
     heads = {"steps": "Integration steps k (paper Fig. 5)", "physics": "Physics-informed loss (paper Table IV)",
-             "candidates": "Parallel candidates M", "selector": "Feasibility selector"}
+             "candidates": "Parallel candidates M", "selector": "Feasibility selector",
+             "shield": "Safety filter on the executed commands (beyond the paper)"}
     for key, head in heads.items():
         rows = abl.get(key)
         if not rows:
@@ -359,4 +363,21 @@ def rescore_markdown(table, names) -> str:
         lines.append(f"| {row['max_time_s']:g} | " + " | ".join(cells) + " |")
     paper = [f"{PAPER_TABLE2[n][0]:.2f} / {PAPER_TABLE2[n][1]:.2f}" if n in PAPER_TABLE2 else "-" for n in names]
     lines.append("| paper | " + " | ".join(paper) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def shield_markdown(doc) -> str:
+    """The safety-filter column: each learned row beside its ``-shielded`` twin (counts of episodes),
+    how often the filter changed a command, and the single-query latency with and without it."""
+    lines = ["| Method | Success | Collision | Timeout | + filter: success | collision | timeout "
+             "| commands changed | mean / max change (m/s) | p50 latency (ms), without / with |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    ctl = doc["controllers"]
+    for name in (n for n in ("pierflow", "bc", "ddim", "ddpm") if n in ctl and f"{n}-shielded" in ctl):
+        a, b = ctl[name], ctl[f"{name}-shielded"]
+        f = b.get("filter") or {}
+        lines.append(f"| {label(name)} | {a['success']} | {a['collision']} | {a['timeout']} | {b['success']} | "
+                     f"{b['collision']} | {b['timeout']} | {_pct(f.get('changed_share'), 1)} % | "
+                     f"{f.get('mean_change_mps', 0):.3f} / {f.get('max_change_mps', 0):.3f} | "
+                     f"{_ms(a.get('latency_ms'), 'p50')} / {_ms(b.get('latency_ms'), 'p50')} |")
     return "\n".join(lines) + "\n"

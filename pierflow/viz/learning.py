@@ -264,3 +264,20 @@ def obstacle_explorer(controller, view_fn, obstacle: int = 0, x_range=(-1.0, 4.0
     sy.observe(on_change, names="value")
     update(sx.value, sy.value)                      # the widget opens with the current scene drawn
     return widgets.VBox([widgets.HBox([sx, sy]), out]), update
+
+
+def spread_histogram(gaps: dict, ax=None):
+    """Chapter 06: per observation, the largest distance between two candidates, one histogram per
+    number of Euler steps ``k`` (``eval.studies.mean_collapse.spread``)."""
+    if ax is None:
+        _, (ax,) = _fig(size=(6.4, 4.0))
+    top = max(float(np.percentile(g, 99)) for g in gaps.values())
+    bins = np.linspace(0.0, top, 40)
+    for k, g in gaps.items():
+        ax.hist(np.clip(g, 0, top), bins=bins, alpha=0.55,
+                label=f"k = {k}: median {np.median(g):.2f}, 95th pct {np.percentile(g, 95):.2f}")
+    ax.set_xlabel("largest distance between two of the M candidates (60 entries, m/s and rad/s)")
+    ax.set_ylabel("observations")
+    ax.set_title("one Euler step lands every latent near the conditional mean")
+    ax.legend(fontsize=8)
+    return ax

@@ -25,6 +25,7 @@ STUDIES = {
     "outcome-counts": "compare:counts",
     "step-timing": "timing:steps",
     "shield-settings": "shield_settings:main",
+    "mean-collapse": "mean_collapse:main",
     "closed-loop-timing": "timing:closed_loop",
 }
 

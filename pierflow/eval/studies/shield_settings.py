@@ -1,0 +1,133 @@
+"""``study shield-settings``: the safety filter's margin and alpha, chosen on the val family by a fixed rule.
+
+Every setting of the grid wraps the same controller (``load_controller(name, shield={...})``) and runs
+the same cases; the unfiltered controller runs them too.  The rule (data/README.md, "The safety
+filter's settings", written before the first sweep):
+
+* admissible: no collision, and at least as many successes as the unfiltered controller;
+* among those: the smallest share of executed commands changed, ties (within ``TIE``) to more
+  successes, then to the smaller mean change;
+* none admissible: the fewest collisions, then the most successes (``"admissible": false``).
+
+Each setting's summary is saved in ``--out`` when it finishes, so an interrupted sweep resumes.
+"""
+from __future__ import annotations
+
+import argparse
+
+from ...config import quick_or
+from ...io import atomic_write_json, read_json
+from .. import bench
+
+MARGINS = (0.0, 0.02, 0.05, 0.1)
+ALPHAS = (1.0, 2.0, 4.0, 8.0)
+TIE = 0.001          # shares of commands changed closer than this are a tie
+KEEP = ("episodes", "success", "collision", "timeout", "success_rate", "success_ci95", "collision_ci95",
+        "timeout_rate", "frozen", "min_clearance_m", "min_clearance_worst_m", "success_time_s", "filter", "wall_s")
+
+
+def choose(plain: dict, rows: list[dict]) -> dict:
+    """The setting the rule picks from ``rows`` (summaries with ``margin``, ``alpha``, ``filter``)."""
+    ok = [r for r in rows if r["collision"] == 0 and r["success"] >= plain["success"]]
+    if not ok:
+        best = min(rows, key=lambda r: (r["collision"], -r["success"]))
+        return {"margin": best["margin"], "alpha": best["alpha"], "admissible": False}
+    least = min(r["filter"]["changed_share"] for r in ok)
+    tied = [r for r in ok if r["filter"]["changed_share"] <= least + TIE]
+    best = min(tied, key=lambda r: (-r["success"], r["filter"]["mean_change_mps"]))
+    return {"margin": best["margin"], "alpha": best["alpha"], "admissible": True}
+
+
+def _summary(name, scenarios, kwargs, protocol) -> dict:
+    rows, info = bench.evaluate(name, scenarios, controller_kwargs=kwargs, progress=False, protocol=protocol)
+    s = dict(bench.summarize(rows), **info)
+    return {k: s[k] for k in KEEP if k in s}
+
+
+def run(controller="pierflow", episodes=4000, seed=500, family="val", checkpoint=None, margins=MARGINS,
+        alphas=ALPHAS, out=None, protocol=None, log=print) -> dict:
+    """Sweep the grid on ``episodes`` cases of ``family`` from ``seed``; returns (and saves) the table."""
+    from ...env import protocol as protocols
+    proto = protocols.get(protocol)
+    scen, source = bench.evaluation_suite(episodes, seed, family)
+    scen = proto.apply(scen)
+    base = {"checkpoint": str(checkpoint)} if checkpoint else {}
+    doc = {"version": 1, "controller": controller, "scenarios": source, "protocol": proto.name,
+           "checkpoint": base.get("checkpoint"), "settings": []}
+    if out:
+        try:
+            old = read_json(out, "shield-settings results", bench.BenchError)
+            if old.get("scenarios") == source and old.get("checkpoint") == doc["checkpoint"]:
+                doc = old
+        except bench.BenchError:
+            pass
+    if "plain" not in doc:
+        doc["plain"] = _summary(controller, scen, base, proto)
+        _save(doc, out)
+    p = doc["plain"]
+    log(f"{controller}: {p['success']} success, {p['collision']} collision, {p['timeout']} timeout")
+    done = {(r["margin"], r["alpha"]) for r in doc["settings"]}
+    for m in margins:
+        for a in alphas:
+            if (float(m), float(a)) in done:
+                continue
+            kw = dict(base, shield={"margin": float(m), "alpha": float(a)})
+            row = {"margin": float(m), "alpha": float(a), **_summary(f"{controller}-shielded", scen, kw, proto)}
+            doc["settings"].append(row)
+            _save(doc, out)
+            f = row["filter"]
+            log(f"margin {m:g} alpha {a:g}: {row['success']} success, {row['collision']} collision, "
+                f"{row['timeout']} timeout; changed {100 * f['changed_share']:.2f} % of commands, mean "
+                f"{f['mean_change_mps']:.3f} max {f['max_change_mps']:.3f} m/s")
+    doc["choice"] = choose(doc["plain"], doc["settings"])
+    _save(doc, out)
+    log(f"the rule chooses margin {doc['choice']['margin']:g} m, alpha {doc['choice']['alpha']:g} /s"
+        + ("" if doc["choice"]["admissible"] else " (no setting was admissible)"))
+    return doc
+
+
+def _save(doc, out) -> None:
+    if out:
+        atomic_write_json(out, doc)
+
+
+def markdown(doc) -> str:
+    """The sweep as a markdown table (counts of episodes; filter activity)."""
+    p = doc["plain"]
+    lines = [f"{doc['controller']} on {doc['scenarios']['source']} ({doc['protocol']} protocol)", "",
+             "| margin (m) | alpha (1/s) | success | collision | timeout | commands changed | mean / max change (m/s) |",
+             "|---|---|---|---|---|---|---|",
+             f"| no filter | | {p['success']} | {p['collision']} | {p['timeout']} | | |"]
+    for r in doc["settings"]:
+        f = r["filter"]
+        lines.append(f"| {r['margin']:g} | {r['alpha']:g} | {r['success']} | {r['collision']} | {r['timeout']} | "
+                     f"{100 * f['changed_share']:.2f} % | {f['mean_change_mps']:.3f} / {f['max_change_mps']:.3f} |")
+    if "choice" in doc:
+        c = doc["choice"]
+        lines += ["", f"Chosen by the rule: margin {c['margin']:g} m, alpha {c['alpha']:g} /s"
+                  + ("." if c["admissible"] else " (none admissible).")]
+    return "\n".join(lines) + "\n"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--controller", default="pierflow", help="the controller to filter")
+    p.add_argument("--episodes", type=int, default=quick_or(4000, 8))
+    p.add_argument("--seed", type=int, default=500, help="first index of the family")
+    p.add_argument("--family", choices=["val", "eval"], default="val", help="val: the family settings are chosen on")
+    p.add_argument("--checkpoint", default=None, help="the controller's weights (default: the shipped ones)")
+    p.add_argument("--margins", default=",".join(f"{m:g}" for m in MARGINS), help="comma-separated, metres")
+    p.add_argument("--alphas", default=",".join(f"{a:g}" for a in ALPHAS), help="comma-separated, 1/s")
+    p.add_argument("--out", required=True, help="results JSON (resumed when it holds the same cases)")
+    p.add_argument("--md", help="also write the markdown table here")
+
+
+def main(argv=()) -> int:
+    p = argparse.ArgumentParser(prog="python -m pierflow study shield-settings", description=__doc__.splitlines()[0])
+    add_arguments(p)
+    args = p.parse_args(list(argv))
+    doc = run(args.controller, args.episodes, args.seed, args.family, args.checkpoint,
+              [float(v) for v in args.margins.split(",")], [float(v) for v in args.alphas.split(",")], args.out)
+    if args.md:
+        from ...io import atomic_write_text
+        atomic_write_text(args.md, markdown(doc))
+    return 0

@@ -1,0 +1,181 @@
+"""The safety filter: minimally invasive, safe, the same in lockstep as episode by episode, and
+never passing a non-finite command to the chassis."""
+import json
+
+import numpy as np
+import pytest
+
+from pierflow import registry
+from pierflow.config import H
+from pierflow.env import protocol as protocols
+from pierflow.env.controller import Controller, Plan, View
+from pierflow.env.scenarios import ScenarioError, from_dict, suite
+from pierflow.env.sim import BatchSim, run_batch, run_episode, saturate
+from pierflow.eval import bench
+from pierflow.policies import shield as S
+from pierflow.policies.cbf import barrier_rows
+
+
+class Straight(Controller):
+    """Full speed along body x, whatever is in the way (a controller that needs a filter)."""
+
+    name = "straight"
+    learned = True
+    execute_steps = 2
+
+    def plan(self, view):
+        return Plan(chunk=np.tile([1.0, 0.0, 0.0], (H, 1)), t=float(view.t))
+
+    def plan_batch(self, view):
+        return np.tile([1.0, 0.0, 0.0], (len(view), H, 1))
+
+
+def _head_on_dict():
+    return {"id": "head-on", "start": {"x": 0, "y": 0, "theta": 0, "vx": 0, "vy": 0, "omega": 0},
+                               "goal": {"x": 3, "y": 0.0, "theta": 0},
+                               "obstacles": [{"x": 1.5, "y": 0.02, "vx": -0.3, "vy": 0, "radius": 0.25}],
+                               "max_time_s": 6.0}
+
+
+def _head_on():
+    """An obstacle dead ahead, closing in."""
+    return from_dict({"version": 1, "scenarios": [_head_on_dict()]})[0]
+
+
+def test_filter_makes_a_collision_course_safe():
+    plain = run_episode(_head_on(), Straight())
+    safe = run_episode(_head_on(), S.wrap(Straight()))
+    assert plain.outcome == "collision"
+    assert safe.outcome != "collision" and safe.min_clearance_m > 0
+    assert safe.filter["changed"] > 0 and safe.filter["stops"] == 0
+    assert 0 < safe.filter["dv_max"] <= 2 * np.sqrt(2)
+
+
+def test_a_safe_command_passes_unchanged_and_a_filtered_one_meets_every_row():
+    sh = S.wrap(Straight(), margin=0.05, alpha=2.0)
+    state = np.array([0.0, 0.0, 0.3, 0, 0, 0])
+    far = np.array([[[5.0, 5.0, 0.0, 0.0, 0.3]]])
+    u = np.array([[0.7, -0.2, 0.4]])
+    assert np.array_equal(sh.filter_commands(state[None], far, np.ones((1, 1), bool), u), u)
+    near = np.array([[0.6, 0.15, 0.0, 0.0, 0.25]])
+    out = sh.filter_command(state, near, np.ones(1, bool), np.array([1.0, 0.0, 0.4]))
+    n, rhs, _ = barrier_rows(state, near, None, 0.05, 2.0)
+    assert not np.allclose(out[:2], [1.0, 0.0])
+    assert np.all(n @ out[:2] >= rhs - 1e-7) and out[2] == 0.4      # omega untouched
+
+
+def test_screened_batch_equals_the_qp_row_by_row():
+    """The vectorised screen, the scalar screen and the plain QP give the same commands."""
+    rng = np.random.default_rng(3)
+    sh = S.wrap(Straight(), margin=0.05, alpha=2.0)
+    N, n = 400, 4
+    state = np.c_[rng.uniform(-1, 1, (N, 2)), rng.uniform(-np.pi, np.pi, N), np.zeros((N, 3))]
+    obst = np.c_[rng.uniform(-1.5, 1.5, (N * n, 2)), rng.uniform(-0.5, 0.5, (N * n, 2)),
+                 rng.uniform(0.15, 0.4, N * n)].reshape(N, n, 5)
+    mask = rng.random((N, n)) < 0.8
+    u = rng.uniform(-1.3, 1.3, (N, 3))
+    batch = sh.filter_commands(state, obst, mask, u)
+    single = np.concatenate([sh.filter_commands(state[i:i + 1], obst[i:i + 1], mask[i:i + 1], u[i:i + 1])
+                             for i in range(N)])
+    exact = np.stack([sh.filter_command(state[i], obst[i], mask[i], u[i]) for i in range(N)])
+    assert np.array_equal(batch, single) and np.array_equal(batch, exact)
+    changed = np.any(batch != saturate(u), axis=1)
+    assert 0 < changed.sum() < N        # the draw has both kinds of rows
+
+
+def test_non_finite_input_never_reaches_the_chassis():
+    sh = registry.load_controller("pierflow-shielded")
+    view = View.from_world(0.0, [0.0, 0.0, np.nan, 0, 0, 0], [3.0, 3.0, 0.785], [[1, 1, 0, 0, 0.3]])
+    plan = sh.plan(view)
+    assert np.all(plan.chunk == 0) and sh.stops == 1
+    out = sh.filter_commands(np.zeros((1, 6)), np.zeros((1, 0, 5)), np.zeros((1, 0), bool),
+                             np.array([[np.nan, 0.5, 0.0]]))
+    assert np.array_equal(out, np.zeros((1, 3))) and sh.stops == 2
+    sim = BatchSim([_head_on()])
+    sim.send(S.wrap(Straight()), np.array([[np.inf, 0.0, 0.0]]))
+    assert np.all(np.isfinite(sim.state)) and sim.filter_record(0)["stops"] == 1
+
+
+def test_lockstep_equals_episode_by_episode():
+    scen = protocols.get(None).apply(suite("val", 12, start=9000))
+    ctrl = registry.load_controller("pierflow-shielded")
+    batch = [r.row("x") for r in run_batch(scen, ctrl)]
+    single = [run_episode(s, ctrl).row("x") for s in scen]
+    assert batch == single
+    assert all(r["filter"]["commands"] > 0 for r in batch)
+
+
+@pytest.mark.parametrize("name", ["pierflow", "bc", "ddim", "ddpm", "pierflow-fp32"])
+def test_every_learned_controller_can_be_shielded(name):
+    ctrl = registry.load_controller(name, shield={"margin": 0.1, "alpha": 4.0})
+    assert isinstance(ctrl, S.Shield) and ctrl.name == f"{name}-shielded"
+    assert ctrl.settings["margin"] == 0.1 and ctrl.learned
+    assert ctrl.backend == registry.load_controller(name).backend
+    if name != "pierflow-fp32":
+        assert registry.load_controller(f"{name}-shielded").filters
+
+
+def test_bench_reports_what_the_filter_did(tmp_path):
+    scen, source = bench.evaluation_suite(6, 0)
+    doc = bench.run(["pierflow-shielded"], scen, source, latency_queries=25, progress=False, log=None)
+    f = doc["controllers"]["pierflow-shielded"]["filter"]
+    rows = doc["episodes"]
+    assert f["commands"] == sum(r["filter"]["commands"] for r in rows)
+    assert 0 <= f["changed_share"] <= 1 and f["stops"] == 0
+    assert doc["controllers"]["pierflow-shielded"]["latency_ms"]["p50"] > 0
+
+
+def test_a_scenario_file_is_refused_as_before(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"version": 1, "scenarios": [{"id": "a", "start": {"x": 0}, "goal": {"x": 1, "y": 1}}]}')
+    with pytest.raises(ScenarioError):
+        bench.file_suite(bad)
+    good = tmp_path / "good.json"
+    good.write_text(json.dumps({"version": 1, "scenarios": [_head_on_dict()]}))
+    scen, _ = bench.file_suite(good)
+    rows, _ = bench.evaluate("pierflow-shielded", protocols.get(None).apply(scen), progress=False)
+    assert rows[0]["outcome"] in ("success", "timeout", "collision") and rows[0]["filter"]["commands"] > 0
+
+
+def test_a_stale_perception_never_speeds_the_robot_up():
+    """With ``cap`` (the deployment when LiDAR frames are missing) the filtered command is no
+    faster than the chunk's, even where the barrier would push the robot sideways."""
+    sh = S.wrap(Straight(), margin=0.05, alpha=2.0)
+    sim = BatchSim([_head_on()])
+    near = (np.array([[[0.5, 0.05, -0.5, 0.0, 0.25]]]), np.ones((1, 1), bool))
+    u = np.array([[0.3, 0.0, 0.0]])
+    assert np.linalg.norm(sh.filter_commands(sim.state, near[0], near[1], u)[0, :2]) > 0.3
+    sim.send(sh, u, perceived=near, cap=True)
+    assert np.linalg.norm(sim.u_prev[0, :2]) <= 0.3 + 1e-12
+
+
+@pytest.mark.parametrize("faults", [None, "lidar-drop=0.5,latency-spike=0.2:150"])
+def test_deployment_runs_the_filter_on_the_robot_side(faults):
+    from pierflow.deploy.loop import deploy
+    r = deploy("multi-dynamic", registry.load_controller("pierflow-shielded"), latency="edge", faults=faults)
+    assert r.outcome in ("success", "timeout", "collision") and r.filter["commands"] > 0
+    assert np.all(np.isfinite(r.commands)) and r.table_row()["filter"] == r.filter
+
+
+def test_the_settings_rule_picks_the_least_invasive_admissible_setting():
+    from pierflow.eval.studies.shield_settings import choose
+    plain = {"success": 10}
+
+    def row(m, a, s, c, share, mean=0.1):
+        return {"margin": m, "alpha": a, "success": s, "collision": c,
+                "filter": {"changed_share": share, "mean_change_mps": mean}}
+    rows = [row(0, 8, 11, 1, 0.01), row(0.05, 4, 10, 0, 0.05), row(0.1, 2, 12, 0, 0.0505), row(0, 2, 9, 0, 0.02)]
+    assert choose(plain, rows) == {"margin": 0.1, "alpha": 2, "admissible": True}       # tie on share: more success
+    assert choose({"success": 20}, rows) == {"margin": 0.1, "alpha": 2, "admissible": False}
+
+
+def test_the_settings_study_and_the_chapter_table_run(tmp_path, capsys):
+    from pierflow.eval import studies
+    out = tmp_path / "s.json"
+    assert studies.run_study("shield-settings", ["--episodes", "4", "--margins", "0,0.1", "--alphas", "4",
+                                                 "--out", str(out), "--md", str(tmp_path / "s.md")]) == 0
+    doc = json.loads(out.read_text())
+    assert [(r["margin"], r["alpha"]) for r in doc["settings"]] == [(0.0, 4.0), (0.1, 4.0)]
+    assert doc["choice"]["margin"] in (0.0, 0.1) and "| no filter |" in (tmp_path / "s.md").read_text()
+    assert studies.run_study("mean-collapse", ["--episodes", "2"]) == 0
+    assert "PIER-Flow + safety filter" in capsys.readouterr().out
