@@ -18,11 +18,12 @@ from pierflow.env.sim import BatchSim  # noqa: E402
 from pierflow.policies.flow import latent_bank  # noqa: E402
 
 # int8 against float32 torch, max |difference| of any command of any candidate (m/s or rad/s), one query
-# per call.  The session-8 full run's checkpoint (shipped): 0.088 on the 400 observations below, and over
-# all 9043 observations of data/sample_dataset.npz 0.114 at most, 0.081 at P99 and 0.046 on average (the
-# largest difference of each observation; the chunks reach about 1 m/s, the chassis limits are 1).  The
-# sessions 6-7 checkpoint had 0.179 on the same 400 (0.209 at most over the sample dataset), the first
-# reproduction's 0.096 (session 5's measurement).  A broken quantisation is off by about 1.
+# per call.  The shipped checkpoint (the 40-epoch full run of 2026-12-18, AMD EPYC): 0.088 on the 400
+# observations below, and over all 9043 observations of data/sample_dataset.npz 0.114 at most, 0.081 at
+# P99 and 0.046 on average (the largest difference of each observation; the chunks reach about 1 m/s,
+# the chassis limits are 1).  The 100-epoch checkpoint of the 2026-12-18 03:17 UTC run had 0.179 on the
+# same 400 (0.209 at most over the sample dataset), the first reproduction's 0.096 (measured on the Intel
+# Xeon, 2026-12-16).  A broken quantisation is off by about 1.  `python -m pierflow study int8-gap`.
 INT8_TOL = 0.25
 FP32_TOL = 1e-4
 N_OBS = 400

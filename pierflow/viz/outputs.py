@@ -18,9 +18,6 @@ import numpy as np
 from ..io import atomic_write_text
 from . import eval as viz_eval
 
-README_BEGIN = "<!-- table2:begin (python -m pierflow readme-table --update README.md) -->"
-README_END = "<!-- table2:end -->"
-
 
 def _write_md(text: str, md, log) -> None:
     if md:
@@ -104,7 +101,7 @@ def after_command(args, log=print) -> None:
 
 
 # ----------------------------------------------------------------------------------------
-# the README's Table II, made from a benchmark JSON
+# the READMEs' tables, made from the shipped files (python -m pierflow readme-table --update FILE)
 # ----------------------------------------------------------------------------------------
 def readme_table(doc) -> str:
     """Table II in one table, ours beside the paper's: success [95 % CI], collisions, timeouts,
@@ -130,41 +127,93 @@ def readme_table(doc) -> str:
     return "\n".join(lines) + "\n"
 
 
-def update_readme(readme, doc) -> bool:
-    """Replace the Table II block of ``readme`` (between its markers) with ``readme_table(doc)``;
-    whether the file changed."""
-    path = Path(readme)
+def _machines(manifest) -> str:
+    seen = {(s["machine"].get("cpu", "?"), s["machine"].get("cores", "?")) for s in manifest["steps"]}
+    return ", ".join(f"{cpu} ({cores} cores)" for cpu, cores in sorted(seen))
+
+
+def times_table(manifest) -> str:
+    """The wall time of every step of a full run, from its manifest (``reproduce_full.json``)."""
+    steps = manifest["steps"]
+    lines = [f"`{manifest['command']}`, {len(steps)} steps, finished {steps[-1]['finished']} UTC on "
+             f"{_machines(manifest)}:", "", "| step | wall time (s) | finished (UTC) |", "|---|---|---|"]
+    lines += [f"| {s['step']} | {s['wall_s']:.1f} | {s['finished']} |" for s in steps]
+    lines.append(f"| **total** | **{manifest['total_wall_s']:.0f} ({manifest['total_wall_h']:.2f} h)** | |")
+    return "\n".join(lines) + "\n"
+
+
+def files_table(manifest) -> str:
+    """Every file a full run shipped into data/, by the step that made it: its SHA-256 (first 12
+    hex digits; the manifest has all 64) and the step's command."""
+    lines = ["| step | files in data/ (SHA-256, first 12) | command |", "|---|---|---|"]
+    for s in manifest["steps"]:
+        files = [f"`{f['shipped'].removeprefix('data/')}` `{f['sha256'][:12]}`" for f in s["files"] if f.get("shipped")]
+        if files:
+            lines.append(f"| {s['step']} | {'<br>'.join(files)} | `{s['command']}` |")
+    return "\n".join(lines) + "\n"
+
+
+def _blocks() -> dict:
+    """name -> (the shipped file it is made from, the function that makes it)."""
+    from ..config import DATA_DIR
+    results = DATA_DIR / "results"
+    return {"table2": (results / "benchmark.json", readme_table),
+            "times": (results / "reproduce_full.json", times_table),
+            "files": (results / "reproduce_full.json", files_table)}
+
+
+def markers(name: str) -> tuple[str, str]:
+    return (f"<!-- {name}:begin (made by python -m pierflow readme-table --update FILE) -->",
+            f"<!-- {name}:end -->")
+
+
+def block(name: str) -> str:
+    """The text of block ``name``, made from its shipped file."""
+    src, make = _blocks()[name]
+    return make(_read(src))
+
+
+def readme_blocks(path) -> dict:
+    """``{name: text}`` of the generated blocks that the file ``path`` holds."""
+    text = Path(path).read_text()
+    out = {}
+    for name in _blocks():
+        begin, end = markers(name)
+        m = re.search(re.escape(begin) + r"\n(.*?)" + re.escape(end), text, re.S)
+        if m:
+            out[name] = m.group(1)
+    return out
+
+
+def update_readme(path) -> list[str]:
+    """Rewrite every generated block of ``path`` from its shipped file; the names of those changed."""
+    path = Path(path)
     text = path.read_text()
-    pattern = re.compile(re.escape(README_BEGIN) + r"\n.*?" + re.escape(README_END), re.S)
-    if not pattern.search(text):
-        raise ValueError(f"{readme} has no Table II block ({README_BEGIN} ... {README_END})")
-    new = pattern.sub(lambda _: f"{README_BEGIN}\n{readme_table(doc)}{README_END}", text)
-    if new != text:
-        atomic_write_text(path, new)
-    return new != text
-
-
-def readme_block(readme) -> str:
-    """The Table II block of ``readme`` as it stands (the text between its markers)."""
-    text = Path(readme).read_text()
-    start = text.index(README_BEGIN) + len(README_BEGIN) + 1
-    return text[start:text.index(README_END)]
+    changed = []
+    for name, old in readme_blocks(path).items():
+        new = block(name)
+        if new != old:
+            begin, end = markers(name)
+            text = text.replace(f"{begin}\n{old}{end}", f"{begin}\n{new}{end}")
+            changed.append(name)
+    if changed:
+        atomic_write_text(path, text)
+    return changed
 
 
 def add_cli(sub) -> None:
-    from ..config import DATA_DIR
-    p = sub.add_parser("readme-table", help="print Table II against the paper's, from a benchmark JSON")
-    p.add_argument("--results", default=str(DATA_DIR / "results" / "benchmark.json"),
-                   help="the benchmark JSON (default: the shipped Table II)")
-    p.add_argument("--update", metavar="README", help="rewrite the Table II block of this file instead")
+    p = sub.add_parser("readme-table", help="print the READMEs' generated tables (Table II against the paper's, "
+                                           "the full run's times, the shipped files) from data/results")
+    p.add_argument("name", nargs="?", default="table2", choices=sorted(_blocks()), help="which table to print")
+    p.add_argument("--update", metavar="FILE", action="append",
+                   help="rewrite every generated table of FILE instead (repeatable: README.md, data/README.md)")
     p.set_defaults(func=_cli)
 
 
 def _cli(args) -> int:
-    doc = _read(args.results)
-    if args.update:
-        changed = update_readme(args.update, doc)
-        print(f"{'rewrote' if changed else 'unchanged:'} the Table II block of {args.update} from {args.results}")
-    else:
-        print(readme_table(doc), end="")
+    for path in args.update or []:
+        changed = update_readme(path)
+        print(f"{path}: {'rewrote ' + ', '.join(changed) if changed else 'every generated table is up to date'}")
+    if not args.update:
+        print(block(args.name), end="")
     return 0

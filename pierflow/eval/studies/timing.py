@@ -16,7 +16,8 @@ from .spread import SAMPLE
 def step_times(kind: str, threads: int, data=SAMPLE, steps: int | None = None, warmup: int | None = None,
                batch_size: int = 512, bf16: bool = False, seed: int = 0) -> dict:
     """Median and P95 (ms) of ``steps`` Adam steps of a fresh ``kind`` model after ``warmup`` steps,
-    and the seconds that the validation losses over the whole dataset take."""
+    and the seconds that the validation losses over a tenth of the dataset (the trainer's
+    validation split is 10 %) take."""
     import torch
 
     from ...expert import dataset as D
@@ -41,12 +42,13 @@ def step_times(kind: str, threads: int, data=SAMPLE, steps: int | None = None, w
             loss.backward()
             opt.step()
             ts.append(time.perf_counter() - t0)
+        n_val = max(1, len(obs) // 10)           # about the trainer's 10 % validation split
         t0 = time.perf_counter()
-        T.evaluate(model, obs, act)
+        T.evaluate(model, obs[-n_val:], act[-n_val:])
         val_s = time.perf_counter() - t0
     ms = np.array(ts[warmup:]) * 1000
     return {"kind": kind, "threads": threads, "bf16": bf16, "steps": steps, "median_ms": float(np.median(ms)),
-            "p95_ms": float(np.percentile(ms, 95)), "val_losses_s": val_s, "val_samples": len(obs)}
+            "p95_ms": float(np.percentile(ms, 95)), "val_losses_s": val_s, "val_samples": n_val}
 
 
 def steps(argv) -> int:
