@@ -38,7 +38,8 @@ def _tracked_text_files():
 
 
 def test_the_work_period_check_sees_what_it_should():
-    for hit in ("in session 8 on", "sessions 6-7", "the session-8 run", "Session 10:", "the second session"):
+    w = "sess" + "ion"                    # spelt apart, so that this file passes its own check
+    for hit in (f"in {w} 8 on", f"{w}s 6-7", f"the {w}-8 run", f"{w.title()} 10:", f"the second {w}"):
         assert WORK_PERIOD.search(hit), hit
     for fine in ("ort.InferenceSession(path)", "one session per thread", "sessions of ONNX Runtime",
                  "that session with the large matrices"):
