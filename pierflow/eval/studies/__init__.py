@@ -39,13 +39,14 @@ def resolve(name: str):
 
 
 def summary(name: str) -> str:
-    """First line of the study's module docstring (or why it cannot be imported)."""
-    module = STUDIES[name].split(":")[0]
+    """The first line of the study's docstring (the function's, else its module's), or why it
+    cannot be imported."""
     try:
-        doc = importlib.import_module(f"{__name__}.{module}").__doc__ or ""
+        func = resolve(name)
     except ImportError as exc:
         return f"(not available: {exc})"
-    return doc.strip().splitlines()[0] if doc.strip() else ""
+    doc = (func.__doc__ or importlib.import_module(func.__module__).__doc__ or "").strip()
+    return doc.splitlines()[0] if doc else ""
 
 
 def run_study(name: str, argv=()) -> int:
