@@ -161,8 +161,10 @@ for k, g in gaps.items():
     print(f"k = {k:2d}: candidates at most {np.median(g):.2f} apart (median), {np.percentile(g, 95):.2f} (95th pct)")
 
 # %% [markdown]
-# A tenth of a metre per second per entry is not an alternative route.  So the selector has nothing to
-# choose between, and more candidates change little.  What does remove the collisions is a layer that
+# With one step the largest gap over all 60 entries of a chunk is a few tenths, a few hundredths of a
+# metre per second per command: not an alternative route.  Ten steps of the same network spread the same
+# latents several times wider.  So at $k = 1$ the selector has nothing to choose between, and more
+# candidates change little.  What does remove the collisions is a layer that
 # real robots run under any learned or planned command: a **safety filter** on the executed command
 # (`pierflow.policies.shield`).  At every 20 Hz step it solves the CBF baseline's QP (chapter 07) around
 # the chunk's command instead of a go-to-goal command, changing it only when a barrier row
