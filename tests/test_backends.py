@@ -147,7 +147,7 @@ def test_onnx_backends_match_torch_chunks(name, backend, tol, ckpts, views):
     err = float(np.abs(got - want).max())
     assert err < tol, (name, backend, err)
     # one-by-one decisions run the same backend: equal to a batch of one, and to the rows of the big
-    # batch (int8 quantises each query on its own range, whatever the batch: PerQuerySession)
+    # batch (int8 quantises each query of a batch on its own range: ort_backend.Int8Session)
     one = np.stack([ctrl.plan(v).chunk for v in singles[:10]])
     assert np.allclose(one, np.concatenate([ctrl.plan_batch(_batched([v])) for v in singles[:10]]), atol=1e-6)
     assert np.allclose(one, got[:10], atol=1e-5 if backend == "onnx" else 1e-6)
@@ -203,20 +203,48 @@ def test_latency_cli_records_the_backend_of_every_learned_controller(backend, ck
     assert doc["controllers"]["bc"]["network_ms"]["n"] == 5
 
 
-def test_fresh_noise_diffusion_rows_run_episode_by_episode_and_replay_alone(ckpts):
-    """With fresh noise the batch shares one noise stream, so a row of a lockstep batch is not the
-    decision of that query alone; the benchmark therefore runs DDPM / DDIM episode by episode (the
-    stream restarted per episode), and an episode replayed alone repeats its recorded outcome."""
+def test_fresh_noise_diffusion_rows_draw_one_stream_per_episode(ckpts):
+    """With fresh noise each row of a lockstep batch draws from its own episode's stream, in the order
+    a lone episode draws from the controller's, so the benchmark runs DDPM / DDIM in lockstep and an
+    episode replayed alone repeats its recorded outcome."""
     from pierflow.env.scenarios import sample
-    from pierflow.env.sim import run_batch, run_episode
+    from pierflow.env.sim import run_episode
     from pierflow.eval import bench
     ctrl = load_controller("ddim", checkpoint=ckpts / "ddpm", backend="torch")
-    assert ctrl.fresh_noise and not ctrl.lockstep_exact
-    assert _load("ddim", ckpts, "torch").lockstep_exact                      # a fixed noise bank is exact
+    assert ctrl.fresh_noise and ctrl.lockstep_exact
     scen = [sample(i, "eval") for i in range(3)]
-    kw = {"checkpoint": str(ckpts / "ddpm"), "backend": "torch"}
+    kw = {"checkpoint": str(ckpts / "ddpm"), "backend": "onnx-int8"}
     rows, info = bench.evaluate("ddim", scen, workers=1, controller_kwargs=kw, progress=False)
-    assert info["mode"] == "sequential"             # episode by episode (one worker: in this process)
-    assert rows == [run_episode(s, ctrl).row("ddim") for s in scen]             # each replays alone
-    lock = [r.row("ddim") for r in run_batch(scen, ctrl)]
-    assert lock != rows                 # what lockstep would have given: other draws of the noise
+    assert info["mode"] == "lockstep"
+    alone = load_controller("ddim", **kw)
+    assert rows == [run_episode(s, alone).row("ddim") for s in scen]             # each replays alone
+
+
+def test_int8_batches_give_each_query_its_own_answer(ckpts, views):
+    """A batched int8 call (``quantize_per_query``) equals, bit for bit, one call per query (ONNX
+    Runtime's dynamic quantisation), for the PIER-Flow decision graph's M rows a query and a plain MLP."""
+    from pierflow.policies.flow import latent_bank
+    rng = np.random.default_rng(0)
+    layers = [(rng.standard_normal((64, 30)).astype(np.float32), rng.standard_normal(64).astype(np.float32)),
+              (rng.standard_normal((64, 64)).astype(np.float32) * 0.1, rng.standard_normal(64).astype(np.float32)),
+              (rng.standard_normal((8, 64)).astype(np.float32), rng.standard_normal(8).astype(np.float32))]
+    mlp = ort_backend.Int8Session(ort_backend.mlp_graph(layers), rows=1)
+    X = (rng.standard_normal((300, 30)) * rng.uniform(0.1, 5, (300, 1))).astype(np.float32)
+    batch = mlp.run(None, {"input": X})[0]
+    single = np.concatenate([mlp.run(None, {"input": X[i:i + 1]})[0] for i in range(len(X))])
+    assert np.array_equal(batch, single)
+    assert not np.array_equal(batch, ort_backend.session(ort_backend.mlp_graph(layers), "fp32").run(
+        None, {"input": X})[0])                                                  # really int8
+    M, D = 4, 64
+    graph = ort_backend.decision_graph(rng.standard_normal((24, D)).astype(np.float32),
+                                       rng.standard_normal((M, D)).astype(np.float32), latent_bank(M, 0, 60),
+                                       rng.standard_normal((60, D)).astype(np.float32) * 0.1,
+                                       rng.standard_normal((2, D)).astype(np.float32),
+                                       [(W[:, :D] if W.shape[1] != D else W, b) for W, b in
+                                        [(rng.standard_normal((D, D)).astype(np.float32) * 0.1, layers[1][1]),
+                                         (rng.standard_normal((60, D)).astype(np.float32), np.zeros(60, np.float32))]],
+                                       2)
+    dec = ort_backend.Int8Session(graph, rows=M)
+    obs = rng.standard_normal((200, 24)).astype(np.float32)
+    b = dec.run(None, {"obs": obs})[0]
+    assert np.array_equal(b, np.concatenate([dec.run(None, {"obs": obs[i:i + 1]})[0] for i in range(len(obs))]))

@@ -373,3 +373,19 @@ def test_option_passes_a_keyword_to_one_controller(tmp_path, capsys):
                  "--option", "cbf.margin=0.05", "--out", str(out), "--no-progress"]) == 0
     doc = bench.load_results(out)
     assert doc["controllers"]["cbf"]["controller_kwargs"] == {"margin": "0.05"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["ddim", "ddpm"])
+def test_diffusion_lockstep_equals_episode_by_episode_on_50_cases(name):
+    """DDPM-100 and DDIM-8 (shipped weights, int8, fresh noise) in one lockstep batch give every one
+    of 50 episodes the outcome, time and path of the episode run alone."""
+    from pierflow.env import protocol as protocols
+    from pierflow.env.scenarios import suite
+    from pierflow.env.sim import run_batch
+    scen = protocols.get(None).apply(suite("eval", 50, start=100))
+    ctrl = registry.load_controller(name)
+    assert ctrl.lockstep_exact and ctrl.fresh_noise and ctrl.backend == "onnx-int8"
+    batch = [r.row(name) for r in run_batch(scen, ctrl)]
+    alone = [run_episode(s, ctrl).row(name) for s in scen]
+    assert batch == alone

@@ -337,7 +337,7 @@ def test_onnx_backends_match_torch():
     # int8 quantises each query on its own range: a row of a batch is that query alone, bit for bit
     alone = np.concatenate([q.candidates(o[None]) for o in obs])
     assert np.array_equal(q.candidates(obs), alone)
-    bare = q._ort.session.run(None, {"obs": obs})[0] * q._inv_gamma      # one call for the whole batch
+    bare = q._ort.single.run(None, {"obs": obs})[0] * q._inv_gamma       # one dynamic-quantised call for all
     assert not np.array_equal(bare.reshape(alone.shape), alone)          # would not be
 
 

@@ -160,10 +160,10 @@ viz_bench.figure_benchmark(live);
 # them: the robot's path, the obstacles' tracks, the outcome.  A replay runs one episode alone and
 # repeats the recorded outcome, for two reasons.  PIER-Flow's latent bank is fixed, and the
 # benchmark's lockstep batch made every decision as a single query would (for int8 that needs care:
-# its quantisation range is set per call, so `ort_backend.PerQuerySession` feeds the network one
-# query at a time).  DDPM and DDIM draw fresh noise from a seeded stream, which a batch would share,
-# so the benchmark ran them episode by episode with the stream restarted per episode, as a replay
-# does.  Take the shipped run when it exists, else the live one.
+# dynamic quantisation sets its range per call, so a batched call quantises each query on its own
+# range, `ort_backend.Int8Session`).  DDPM and DDIM draw fresh noise, and each row of the batch draws
+# it from its own episode's seeded stream, in the order a lone episode does.  Take the shipped run
+# when it exists, else the live one.
 
 # %%
 doc = shipped or live

@@ -39,6 +39,7 @@ class View:
     u_prev: np.ndarray
     obs: np.ndarray = None
     threats: np.ndarray = None
+    episode: np.ndarray = None      # batched views of ``sim.run_batch``: each row's episode (its index)
 
     def __post_init__(self):
         if self.obs is None or self.threats is None:
@@ -56,7 +57,8 @@ class View:
         m = self.mask[i]
         return View(t=float(np.broadcast_to(self.t, (len(self),))[i]), state=self.state[i],
                     goal=self.goal[i], obstacles=self.obstacles[i][m], mask=m[m],
-                    u_prev=self.u_prev[i], obs=self.obs[i], threats=self.threats[i])
+                    u_prev=self.u_prev[i], obs=self.obs[i], threats=self.threats[i],
+                    episode=None if self.episode is None else self.episode[i])
 
     @classmethod
     def from_world(cls, t, state, goal, obstacles, u_prev=None):

@@ -133,7 +133,7 @@ class BatchSim:
         """The batched view of episodes ``idx`` (default: all active ones)."""
         idx = np.flatnonzero(self.active) if idx is None else np.asarray(idx)
         return View(t=self.t[idx], state=self.state[idx], goal=self.goal[idx],
-                    obstacles=self.obstacles[idx], mask=self.mask[idx], u_prev=self.u_prev[idx])
+                    obstacles=self.obstacles[idx], mask=self.mask[idx], u_prev=self.u_prev[idx], episode=idx)
 
     def _update_clearance(self, p0, p1, q0, q1, mask, act):
         """Swept surface distance over one step; updates the minimum, returns who collided."""

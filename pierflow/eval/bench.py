@@ -11,10 +11,10 @@ How episodes are run (the outcome does not depend on it; ``tests/test_bench.py``
   ``sim.run_batch``: one batched network call per planning instant across every episode
   still running.  This is an evaluation speed-up only; their *latency* is the single-query
   latency protocol of ``pierflow.eval.latency``, measured beside the run.  It needs every row
-  of a batch to get the decision of a single query (``controller.lockstep_exact``; int8 runs
-  one query per call for it, ``ort_backend.PerQuerySession``).  DDPM and DDIM draw fresh noise
-  from one seeded stream per batch, so they run episode by episode like MPC and CBF, the
-  stream restarted at each episode: an episode replayed alone repeats its recorded outcome.
+  of a batch to get the decision of a single query (``controller.lockstep_exact``): int8 quantises
+  each query of a batch on its own range (``ort_backend.Int8Session``), and DDPM and DDIM draw each
+  row's fresh noise from its own episode's seeded stream, so an episode replayed alone repeats its
+  recorded outcome.
 * MPC and CBF (one optimisation per episode and step) run episode by episode
   (``sim.run_episode``) in ``workers`` parallel processes, each loading its own controller.
 
@@ -53,11 +53,11 @@ SHIPPED = DATA_DIR / "results" / "benchmark.json"        # the reference Table I
 SHIPPED_LENIENT = DATA_DIR / "results" / "benchmark-lenient-15s.json"   # the first run, 15 s limit
 NON_LEARNED_MODE = "parallel"
 LEARNED_MODE = "lockstep"
-# 2: an int8 learned row decides each query on its own quantisation range (ort_backend.PerQuerySession),
-# and DDPM / DDIM with fresh noise run episode by episode (Controller.lockstep_exact; no pipeline step of
-# theirs had been built under 2 before that landed).  Pipeline steps that run episodes record it, so a
-# change of how episodes are scored rebuilds them.
-EVALUATION_VERSION = 2
+# 2: an int8 learned row decides each query on its own quantisation range, and DDPM / DDIM with fresh
+# noise run episode by episode.  3: the same decisions in lockstep (ort_backend.Int8Session; one noise
+# stream per episode).  Pipeline steps that run episodes record it, so a change of how episodes are
+# scored rebuilds them.
+EVALUATION_VERSION = 3
 
 
 class BenchError(PierflowError):

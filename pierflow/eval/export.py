@@ -15,7 +15,8 @@ normalisation is folded into the first layer) to ``candidates (N, M, H, 3)`` flo
 unscaled candidate chunks of body-frame commands ``[v_x, v_y, omega]`` in m/s and rad/s (the
 network's endpoints divided by ``gamma_scale`` inside the graph).  The int8 graph quantises its
 activations per call over the whole input, so its rows of a batch are not independent: a robot
-(and pierflow, ``ort_backend.PerQuerySession``) calls it with one query, ``N = 1``.  The latent bank is a constant
+calls it with one query, ``N = 1`` (pierflow's batched benchmark runs ``ort_backend.quantize_per_query``
+instead, which gives each query of a batch that answer).  The latent bank is a constant
 of the graph; the feasibility selector (Eq. 10) is not in it: the contract gives its parameters
 and ``pierflow.policies.selector.feasibility_cost`` is the reference.  The export checks itself: the
 contract records the largest difference of each file from the torch float32 controller on

@@ -347,10 +347,12 @@ class DiffusionController(Controller):
         self.noise_seed = int(noise_seed)
         self.noise = noise_bank(self.steps, noise_seed)
         self.fresh_noise = bool(fresh_noise)       # True: new noise every decision (seeded stream)
-        # one stream for a whole batch: a row's noise depends on the rows beside it, so the
-        # benchmark runs these episode by episode, the stream restarted by each episode's reset
-        self.lockstep_exact = not self.fresh_noise
+        # one stream per episode: a single query draws from the controller's stream (restarted by
+        # each episode's reset), a row of a lockstep batch from its own episode's stream (restarted
+        # with the batch), in the same order, so lockstep and episode by episode draw the same noise
+        self.lockstep_exact = True
         self._gen = torch.Generator().manual_seed(self.noise_seed)
+        self._streams: dict = {}
         self._inv_scale = 1.0 / model.gamma_scale
         self.requested_backend = backend
         self.threads = threads
@@ -394,16 +396,26 @@ class DiffusionController(Controller):
         return torch.from_numpy(self._ort.run(None, {"input": inp.numpy()})[0])
 
     def reset(self, scenario=None) -> None:
-        """Restart the noise stream (only used with ``fresh_noise``)."""
+        """Restart the noise streams (only used with ``fresh_noise``)."""
         self._gen = torch.Generator().manual_seed(self.noise_seed)
+        self._streams = {}
+
+    def _fresh(self, view: View, n: int) -> torch.Tensor:
+        """The noise of one decision for each of the ``n`` rows, ``(steps + 1, n, CHUNK_DIM)``: row i from
+        its episode's stream when the view says which episode it is (``sim.run_batch``), else the
+        rows together from the controller's one stream."""
+        if view.episode is None or np.ndim(view.episode) == 0:
+            return torch.randn(self.steps + 1, n, CHUNK_DIM, generator=self._gen)
+        gens = [self._streams.setdefault(int(e), torch.Generator().manual_seed(self.noise_seed))
+                for e in np.asarray(view.episode)]
+        return torch.cat([torch.randn(self.steps + 1, 1, CHUNK_DIM, generator=g) for g in gens], dim=1)
 
     def _obs(self, view: View) -> torch.Tensor:
         return torch.from_numpy(np.asarray(view.obs, dtype=np.float32).reshape(-1, view.obs.shape[-1]))
 
     def plan_batch(self, view: View) -> np.ndarray:
         obs = self._obs(view)
-        noise = (torch.randn(self.steps + 1, obs.shape[0], CHUNK_DIM, generator=self._gen)
-                 if self.fresh_noise else self.noise)
+        noise = self._fresh(view, obs.shape[0]) if self.fresh_noise else self.noise
         if self._ort is not None:
             x = self._denoise_ort(obs, noise)
         else:

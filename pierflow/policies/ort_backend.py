@@ -29,9 +29,10 @@ arithmetic stays in torch).
 
 **int8** (``quantize_int8``).  The large matrices (for the paper's backbone the three 1024-wide
 layers after the first: 2.16 M of the 2.31 M weights) are stored as int8 with one scale per
-matrix and their inputs quantised per call (ONNX Runtime's dynamic quantisation:
-``MatMulInteger`` with int32 accumulation), and every call is one query (``PerQuerySession``), so
-a batched benchmark makes the decisions a robot makes one at a time.  Why: a one-query decision is a few matrix-vector
+matrix and their inputs quantised per query (ONNX Runtime's dynamic quantisation:
+``MatMulInteger`` with int32 accumulation); a batch of queries runs in one call of a graph that
+quantises each query on its own range (``Int8Session``, ``quantize_per_query``), so a batched
+benchmark makes, bit for bit, the decisions a robot makes one at a time.  Why: a one-query decision is a few matrix-vector
 products per layer, so its time is the time to stream the weights from memory; the float32
 weights (9.2 MB) do not fit this CPU's 8 MB L3 cache, the int8 ones (2.2 MB) do.  The small
 products that see the raw observation, the latents or the concatenated denoiser input (the
@@ -225,10 +226,14 @@ def quantize_int8(model) -> bytes:
 
 def session(model, precision: str = "fp32", threads: int = 1):
     """An ONNX Runtime CPU session of ``model``; ``precision="int8"`` quantises the big layers."""
-    import onnxruntime as ort
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
     blob = quantize_int8(model) if precision == "int8" else model.SerializeToString()
+    return _ort_session(blob, threads)
+
+
+def _ort_session(blob: bytes, threads: int = 1):
+    import onnxruntime as ort
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = int(threads)
     opts.inter_op_num_threads = 1
@@ -237,39 +242,100 @@ def session(model, precision: str = "fp32", threads: int = 1):
     return ort.InferenceSession(blob, opts, providers=["CPUExecutionProvider"])
 
 
-class PerQuerySession:
-    """An int8 session that runs a batch one query (one row of its input) per call.
+def _query_quantised_layer(nodes: list, inits: list, name: str, h: str, W: np.ndarray, b: str, y: str, rows: int):
+    """Nodes computing ``y = h W + b`` with ``W`` int8 and ``h`` quantised to uint8 with one scale and
+    zero point per query of ``rows`` consecutive rows (ONNX Runtime's dynamic quantisation, per query).
 
-    Dynamic quantisation picks one scale per call from the range of the whole input, so in a
-    batched call a query's answer depends on the other queries beside it (measured on the
-    shipped-size PIER-Flow: up to 0.096 m/s apart on chunks of about 0.4 m/s).  A robot decides one
-    query at a time; running each row alone gives every query of a batched benchmark exactly that
-    decision, whatever the batch.  Batches of one pass straight through.
+    Per query: ``scale = (max(x_max, 0) - min(x_min, 0)) / 255``, ``zp = clip(round(-min(x_min, 0) /
+    scale), 0, 255)``, ``q = clip(round(h / scale) + zp, 0, 255)``; then ``y = (q W_q - zp colsum(W_q))
+    scale s_W + b`` with the integer product exact in int32.  These are the formulas of
+    ``DynamicQuantizeLinear`` and ``MatMulInteger``, so a query gets the answer of a call of its own
+    (``tests/test_backends.py``), whatever the batch."""
+    from onnx import TensorProto, helper, numpy_helper
+    ws = np.float32(np.abs(W).max() / 127.0) if np.abs(W).max() > 0 else np.float32(1.0)
+    Wq = np.clip(np.round(W / ws), -127, 127).astype(np.int8)
+    d_in, d_out = W.shape
+    colsum = np.tile(Wq.astype(np.int32).sum(0).astype(np.int32), rows)[None, :]
+    t = name
+    inits += [numpy_helper.from_array(Wq, f"{t}_Wq"), numpy_helper.from_array(colsum, f"{t}_cs"),
+              numpy_helper.from_array(np.array(ws, np.float32), f"{t}_ws"),
+              numpy_helper.from_array(np.array([-1, rows * d_in], np.int64), f"{t}_qin"),
+              numpy_helper.from_array(np.array([-1, d_in], np.int64), f"{t}_rin"),
+              numpy_helper.from_array(np.array([-1, rows * d_out], np.int64), f"{t}_qout"),
+              numpy_helper.from_array(np.array([-1, d_out], np.int64), f"{t}_rout")]
+
+    def op(kind, ins, out, **kw):
+        nodes.append(helper.make_node(kind, ins, [f"{t}_{out}"], **kw))
+        return f"{t}_{out}"
+    x = op("Reshape", [h, f"{t}_qin"], "x")                         # one query a row
+    lo = op("Min", [op("ReduceMin", [x], "mn", axes=[1], keepdims=1), "q8_zero"], "lo")
+    hi = op("Max", [op("ReduceMax", [x], "mx", axes=[1], keepdims=1), "q8_zero"], "hi")
+    sc = op("Max", [op("Div", [op("Sub", [hi, lo], "rg"), "q8_255"], "sc0"), "q8_tiny"], "sc")
+    zp = op("Clip", [op("Round", [op("Neg", [op("Div", [lo, sc], "d")], "nd")], "zr"), "q8_zero", "q8_255"], "zp")
+    q = op("Clip", [op("Add", [op("Round", [op("Div", [x, sc], "xs")], "xr"), zp], "xz"), "q8_zero", "q8_255"], "xc")
+    q = op("Reshape", [op("Cast", [q], "q", to=TensorProto.UINT8), f"{t}_rin"], "qr")
+    acc = op("Reshape", [op("MatMulInteger", [q, f"{t}_Wq"], "acc"), f"{t}_qout"], "accq")
+    acc = op("Sub", [acc, op("Mul", [op("Cast", [zp], "zpi", to=TensorProto.INT32), f"{t}_cs"], "corr")], "acc2")
+    ys = op("Mul", [op("Cast", [acc], "accf", to=TensorProto.FLOAT), op("Mul", [sc, f"{t}_ws"], "s2")], "ys")
+    nodes.append(helper.make_node("Add", [op("Reshape", [ys, f"{t}_rout"], "yr"), b], [y]))
+
+
+def quantize_per_query(model, rows: int = 1):
+    """``model`` with every large ``Gemm`` (not ``FLOAT_NODES``) in int8, its input quantised per query
+    of ``rows`` rows (``_query_quantised_layer``): the int8 numbers of ``quantize_int8`` for each query,
+    in one batched call."""
+    from onnx import helper, numpy_helper
+    g = model.graph
+    weights = {i.name: numpy_helper.to_array(i) for i in g.initializer}
+    inits = [numpy_helper.from_array(np.array(v, np.float32), n)
+             for n, v in (("q8_zero", 0.0), ("q8_255", 255.0), ("q8_tiny", 1e-30))]
+    nodes: list = []
+    for n in g.node:
+        if n.op_type == "Gemm" and not n.name.startswith(FLOAT_NODES) and n.input[1] in weights:
+            _query_quantised_layer(nodes, inits, n.name, n.input[0], weights[n.input[1]].astype(np.float32),
+                                   n.input[2], n.output[0], rows)
+        else:
+            nodes.append(n)
+    used = {i for n in nodes for i in n.input}
+    keep = [i for i in g.initializer if i.name in used]
+    graph = helper.make_graph(nodes, g.name, list(g.input), list(g.output), keep + inits)
+    return helper.make_model(graph, opset_imports=list(model.opset_import))
+
+
+class Int8Session:
+    """The int8 network for one query or a batch of them: a call of one query runs ONNX Runtime's
+    dynamic quantisation (``quantize_int8``, the latency the robot sees); a batch runs
+    ``quantize_per_query``, which gives each query that same answer, bit for bit, in one call.
+
+    Dynamic quantisation picks one scale per call from the range of the whole input, so a plain
+    batched call would let a query's answer depend on the queries beside it; this keeps every query
+    of a batched benchmark the decision a robot makes one query at a time.  ``rows`` rows of the
+    input are one query (PIER-Flow's M candidates).
     """
 
-    def __init__(self, sess):
-        self.session = sess
+    def __init__(self, model, threads: int = 1, rows: int = 1):
+        self.single = session(model, "int8", threads)
+        self.batched = _ort_session(quantize_per_query(model, rows).SerializeToString(), threads)
+        self.rows = int(rows)
 
     def run(self, outputs, feeds: dict) -> list:
         (name, x), = feeds.items()
-        if len(x) <= 1:
-            return self.session.run(outputs, feeds)
-        parts = [self.session.run(outputs, {name: x[i:i + 1]}) for i in range(len(x))]
-        return [np.concatenate(p) for p in zip(*parts)]
+        return (self.single if len(x) <= 1 else self.batched).run(outputs, feeds)
 
     def __getattr__(self, attr):
-        return getattr(self.session, attr)
+        return getattr(self.single, attr)
 
 
-def backend_session(model, backend: str, threads: int = 1):
+def backend_session(model, backend: str, threads: int = 1, rows: int = 1):
     """The session of ``model`` for a resolved ONNX backend (``"onnx"``: float32, ``"onnx-int8"``: int8).
 
-    The int8 one is a ``PerQuerySession``: each query of a batch is quantised on its own range.
+    The int8 one is an ``Int8Session``: each query of a batch is quantised on its own range (a query
+    is ``rows`` rows of the input).
     """
     if backend not in ("onnx", "onnx-int8"):
         raise BackendError(f"backend_session: {backend!r} is not an ONNX backend (onnx, onnx-int8)")
     if backend == "onnx-int8":
-        return PerQuerySession(session(model, "int8", threads))
+        return Int8Session(model, threads, rows)
     return session(model, "fp32", threads)
 
 

@@ -110,7 +110,7 @@ class PierFlowController(Controller):
             graph = ort_backend.decision_graph(self._WsT.numpy(), self._bank_pre.numpy(), self.bank_np,
                                                self._WzT.numpy(), self._c.numpy(),
                                                [(W.numpy(), b.numpy()) for W, b in self._rest], self.k)
-            self._ort = ort_backend.backend_session(graph, want, self.threads or 1)
+            self._ort = ort_backend.backend_session(graph, want, self.threads or 1, rows=self.M)
         self.backend = want
 
     def reset(self, scenario=None) -> None:

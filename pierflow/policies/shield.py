@@ -181,7 +181,8 @@ def _rows(view: View, idx) -> View:
     """The rows ``idx`` of a batched view."""
     t = np.broadcast_to(view.t, (len(view),))[idx]
     return View(t=t, state=view.state[idx], goal=view.goal[idx], obstacles=view.obstacles[idx],
-                mask=view.mask[idx], u_prev=view.u_prev[idx], obs=view.obs[idx], threats=view.threats[idx])
+                mask=view.mask[idx], u_prev=view.u_prev[idx], obs=view.obs[idx], threats=view.threats[idx],
+                episode=None if view.episode is None else np.asarray(view.episode)[idx])
 
 
 def wrap(inner: Controller, margin: float = DEFAULTS["margin"], alpha: float = DEFAULTS["alpha"],

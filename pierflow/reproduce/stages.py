@@ -153,8 +153,8 @@ def bench_row(root, cfg, name: str, model: tuple | None, log) -> dict:
 
 def _episode_wise(name: str, kwargs: dict) -> bool:
     """True when an episode's outcome cannot depend on the episodes run beside it, so a row may run
-    in parts: the rows run episode by episode (MPC, CBF, the diffusion policies) and the int8
-    lockstep ones (one query per network call, ``ort_backend.PerQuerySession``).  Float32 torch
+    in parts: the rows run episode by episode (MPC, CBF) and the int8 lockstep ones (each query
+    quantised on its own range, ``ort_backend.Int8Session``).  Float32 torch
     lockstep rows run whole: a batched matrix product may round differently from a smaller one."""
     from ..registry import load_controller
     ctrl = load_controller(name, **kwargs.get(name, {}))
