@@ -23,6 +23,14 @@ TORCH_LATENCY = ("bc", "ddpm", "ddim", "pierflow")   # the float32-torch latency
 ROW_PARTS = 8       # a Table II row that may run in parts does, each saved (an MPC row takes ~50 min)
 
 
+def _shield_config(names) -> dict:
+    """``{"shield": settings}`` when a step runs a shielded controller (so new settings rebuild it), else ``{}``."""
+    if not any(n in SHIELDED for n in names):
+        return {}
+    from ..policies.shield import DEFAULTS
+    return {"shield": dict(DEFAULTS)}
+
+
 def _ckpt_files(prefix: Path) -> dict:
     from ..policies.networks import checkpoint_paths
     weights, config = checkpoint_paths(prefix)
@@ -125,7 +133,7 @@ def bench_row(root, cfg, name: str, model: tuple | None, log) -> dict:
     step = Step(root, f"bench-{name}", {"controller": name, "episodes": cfg["episodes"], "seed": cfg["eval_seed"],
                                         "workers": cfg["workers"], "protocol": cfg["protocol"],
                                         "model": model[1] if model else None,
-                                        "evaluation": EVALUATION_VERSION})
+                                        "evaluation": EVALUATION_VERSION, **_shield_config([name])})
     ck = f" --checkpoint {model[0]}" if model else ""
     step.command = (f"python -m pierflow bench --controllers {name} --episodes {cfg['episodes']} "
                     f"--seed {cfg['eval_seed']} --workers {cfg['workers']} --latency-queries 0 "
@@ -196,6 +204,7 @@ def latency(root, cfg, names, models: dict, backend: str | None, log) -> dict:
     """Single-query latency of ``names`` side by side, on one backend (``None``: each default)."""
     tag = "latency" if backend is None else f"latency-{backend}"
     step = Step(root, tag, {"controllers": list(names), "queries": cfg["latency_queries"], "backend": backend,
+                            **_shield_config(names),
                             "models": _model_hashes(names, models)})
     cks = _checkpoint_flags(names, models)
     step.command = (f"python -m pierflow latency --controllers {','.join(names)} --queries {cfg['latency_queries']}"
@@ -237,7 +246,7 @@ def table(root, rows: dict, latency_rec: dict | None, log) -> dict:
 
 def ablate(root, cfg, models: dict, log) -> dict:
     twins = ("pierflow", "pierflow-action-only")
-    step = Step(root, "ablate", {"episodes": cfg["ablate_episodes"], "seed": cfg["eval_seed"],
+    step = Step(root, "ablate", {"episodes": cfg["ablate_episodes"], "seed": cfg["eval_seed"], **_shield_config(["pierflow-shielded"]),
                                  "steps": list(cfg["steps"]), "candidates": list(cfg["candidates"]),
                                  "latency_queries": cfg["latency_queries"], "protocol": cfg["protocol"],
                                  "models": {m: models[m][1] for m in twins}, "evaluation": EVALUATION_VERSION})
@@ -264,7 +273,7 @@ def ablate(root, cfg, models: dict, log) -> dict:
 def deploy(root, cfg, models: dict, log) -> dict:
     """The Table III analogue (edge latency model) with the run's own checkpoints, and its scene."""
     names = list(cfg["deploy_controllers"])
-    step = Step(root, "deploy", {"controllers": names, "latency": "edge", "seed": 0,
+    step = Step(root, "deploy", {"controllers": names, "latency": "edge", "seed": 0, **_shield_config(names),
                                  "models": _model_hashes(names, models)})
     step.command = (f"python -m pierflow deploy --all --controllers {','.join(names)} "
                     f"{_checkpoint_flags(names, models)} "
