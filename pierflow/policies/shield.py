@@ -39,7 +39,7 @@ from ..env.sim import saturate
 from .cbf import CBFController, barrier_rows
 
 # chosen on the val family by the rule in data/README.md ("The safety filter's settings")
-DEFAULTS = {"margin": 0.05, "alpha": 2.0}
+DEFAULTS = {"margin": 0.05, "alpha": 8.0}
 
 
 class Shield(Controller):
