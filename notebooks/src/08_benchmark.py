@@ -110,7 +110,7 @@ if shipped is None:
     print(f"{bench.SHIPPED} is missing: the full pipeline makes it, with every other shipped file:\n"
           "  python -m pierflow reproduce --profile full --ship")
 else:
-    display(Markdown(viz_bench.markdown_table(shipped)))
+    display(Markdown(viz_bench.markdown_table(shipped, shield=False)))     # the filter's table: below
 
 # %% [markdown]
 # Success against latency, on a log scale: the further up and left, the better.  The crosses are the

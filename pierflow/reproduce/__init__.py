@@ -205,7 +205,7 @@ def summary_lines(doc, profile: str) -> list[str]:
         lat = (c.get("latency_ms") or {}).get("mean")
         paper = PAPER_TABLE2.get(name)
         ptxt = f"   paper {paper[0]:.2f} / {paper[1]:.2f} / {paper[2]:.2f} %, {paper[4]:g} ms" if paper else ""
-        out.append(f"  {label(name):>10}: success {100 * c['success_rate']:6.2f} % [{100 * lo:.1f}, {100 * hi:.1f}]"
+        out.append(f"  {label(name):>18}: success {100 * c['success_rate']:6.2f} % [{100 * lo:.1f}, {100 * hi:.1f}]"
                    f"  collision {100 * c['collision_rate']:5.2f} %  timeout {100 * c['timeout_rate']:5.2f} %"
                    f"  latency {lat if lat is None else round(lat, 3)} ms{ptxt}")
     if profile == "quick":

@@ -58,8 +58,9 @@ def _ms(block, key):
     return f"{v:.2f}" if v >= 0.1 else f"{v:.3f}"
 
 
-def markdown_table(doc, paper: bool = True) -> str:
-    """Table II as markdown: our numbers, 95 % intervals, and the paper's beside them."""
+def markdown_table(doc, paper: bool = True, shield: bool = True) -> str:
+    """Table II as markdown: our numbers, 95 % intervals, and the paper's beside them; ``shield``: and
+    the safety-filter table (``shield_markdown``) when the results have shielded rows."""
     sc = doc["scenarios"]
     m = doc.get("machine", {})
     proto = doc.get("protocol", {})
@@ -91,6 +92,9 @@ def markdown_table(doc, paper: bool = True) -> str:
             if name in PAPER_TABLE2:
                 s, c_, t, cl, lm, lp = PAPER_TABLE2[name]
                 lines.append(f"| {label(name)} | {s:.2f} | {c_:.2f} | {t:.2f} | {cl:.3f} | {lm:.2f} | {lp:.2f} |")
+    if shield and any(n.endswith("-shielded") for n in doc["controllers"]):
+        lines += ["", "The safety filter (beyond the paper; counts of episodes, without and with it):", "",
+                  shield_markdown(doc).rstrip("\n")]
     return "\n".join(lines) + "\n"
 
 
