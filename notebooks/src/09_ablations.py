@@ -114,7 +114,11 @@ if have_policy:
 #   mean.
 # * The physics loss is a small effect in simulation (the paper reports 98.10 % versus 98.85 %); its
 #   job is kinematic consistency of the chunk, which matters most where the chassis is not the model.
-# * More candidates give the selector more choice at a cost that grows slowly: M rows in one batch.
+#   Read the shipped comparison with its recipe: both twins train under the same patience, and the
+#   action-only one stopped earlier (its checkpoint JSON's `training` says at which epoch).
+# * More candidates cost little (M rows in one batch), but at $k = 1$ they are nearly one chunk
+#   (chapter 06), so they change little.  The shipped table's last group, the safety filter on the
+#   executed commands (beyond the paper), is what takes the collisions to zero.
 #
 # ## Exercises
 #

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..registry import unshielded
+
 # the paper's Table II (success, collision, timeout in %, clearance m, mean / P95 latency ms)
 PAPER_TABLE2 = {
     "mpc": (97.45, 0.00, 2.55, 0.206, 48.01, 52.24),
@@ -111,9 +113,10 @@ def plot_success_vs_latency(doc, ax=None, paper: bool = True):
         x, y = lm["mean"], 100 * c["success_rate"]
         lo, hi = (100 * v for v in c.get("success_ci95", (c["success_rate"],) * 2))
         xerr = [[max(x - lm["p50"], 0.0) if lm["p50"] <= x else 0.0], [max(lm["p95"] - x, 0.0)]]
-        col = COLORS.get(name, "k")
-        ax.errorbar([x], [y], yerr=[[y - lo], [hi - y]], xerr=xerr, fmt="o", color=col, ms=8,
-                    capsize=3, label=label(name))
+        col = COLORS.get(unshielded(name), "k")
+        shielded = name != unshielded(name)          # a row behind the safety filter: its controller's colour, a square
+        ax.errorbar([x], [y], yerr=[[y - lo], [hi - y]], xerr=xerr, fmt="s" if shielded else "o", color=col,
+                    ms=7 if shielded else 8, mfc="white" if shielded else col, capsize=3, label=label(name))
         if paper and name in PAPER_TABLE2:
             ps, *_, pl, _ = PAPER_TABLE2[name]
             ax.plot([pl], [ps], marker="x", color=col, ms=7, alpha=0.6)
@@ -149,9 +152,11 @@ def plot_outcomes(doc, ax=None):
     ax.set_xticks(x, [label(n) for n in names], rotation=35, ha="right", fontsize=8)
     ax.set_ylabel("failures [%]")
     ax.set_title("Failures per controller")
+    small = 7 if len(names) > 9 else 8
     for i, s in enumerate(succ):
-        ax.annotate(f"{s:.1f} %\nsuccess", (x[i], coll[i] + tout[i] + froz[i]), ha="center",
-                    va="bottom", fontsize=8, textcoords="offset points", xytext=(0, 2))
+        ax.annotate(f"{s:.1f}", (x[i], coll[i] + tout[i] + froz[i]), ha="center",
+                    va="bottom", fontsize=small, textcoords="offset points", xytext=(0, 2))
+    ax.text(0.01, 0.98, "numbers above the bars: success %", transform=ax.transAxes, fontsize=8, va="top")
     ax.legend(fontsize=8)
     top = float((coll + tout + froz).max()) if len(names) else 1.0
     ax.set_ylim(0, max(1.0, 1.35 * top))
