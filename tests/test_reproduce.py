@@ -50,8 +50,6 @@ def test_the_full_profile_trains_the_recipe_val_chose():
     assert (PROFILES["full"]["epochs"], PROFILES["full"]["ddpm_epochs"]) == (100, 50)
 
 
-@pytest.mark.xfail(strict=True, reason="the full profile trains the 100-epoch recipe; data/ still ships the "
-                   "40-epoch run until the 100-epoch run ships (then this passes and the mark goes)")
 def test_the_full_profile_is_the_recipe_of_the_shipped_run(tmp_path):
     """`make reproduce-full` on this tree retrains the shipped models: its train steps hash as the manifest's."""
     from pierflow.reproduce import PROFILES, stages
