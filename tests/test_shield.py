@@ -179,3 +179,12 @@ def test_the_settings_study_and_the_chapter_table_run(tmp_path, capsys):
     assert doc["choice"]["margin"] in (0.0, 0.1) and "| no filter |" in (tmp_path / "s.md").read_text()
     assert studies.run_study("mean-collapse", ["--episodes", "2"]) == 0
     assert "PIER-Flow + safety filter" in capsys.readouterr().out
+
+
+def test_the_int8_batch_study_finds_batches_equal_to_single_calls(capsys):
+    from pierflow.eval import studies
+    from pierflow.eval.studies.int8_batch import compare
+    from pierflow.eval.studies.spread import observations
+    assert studies.run_study("int8-batch", ["--observations", "20"]) == 0
+    assert capsys.readouterr().out.count("batch equals single calls: True") == 4
+    assert compare("bc", {}, observations(limit=10))["equal"]

@@ -26,6 +26,7 @@ STUDIES = {
     "step-timing": "timing:steps",
     "shield-settings": "shield_settings:main",
     "mean-collapse": "mean_collapse:main",
+    "int8-batch": "int8_batch:main",
     "closed-loop-timing": "timing:closed_loop",
 }
 
