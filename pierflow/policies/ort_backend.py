@@ -315,8 +315,15 @@ class Int8Session:
 
     def __init__(self, model, threads: int = 1, rows: int = 1):
         self.single = session(model, "int8", threads)
-        self.batched = _ort_session(quantize_per_query(model, rows).SerializeToString(), threads)
-        self.rows = int(rows)
+        self.model, self.threads, self.rows = model, int(threads), int(rows)
+        self._batched = None        # built on the first batched call: single-query users never pay for it
+
+    @property
+    def batched(self):
+        if self._batched is None:
+            blob = quantize_per_query(self.model, self.rows).SerializeToString()
+            self._batched = _ort_session(blob, self.threads)
+        return self._batched
 
     def run(self, outputs, feeds: dict) -> list:
         (name, x), = feeds.items()
