@@ -16,7 +16,8 @@ import sys
 from .errors import PierflowError
 
 # modules that contribute sub-commands, in the order of the book
-CLI_MODULES = ["env.scenarios", "eval.calibrate", "expert.collect", "expert.dataset", "expert.episode_length", "policies.train", "eval.latency",
+CLI_MODULES = ["env.scenarios", "eval.calibrate", "expert.collect", "expert.dataset", "expert.episode_length", "policies.train", "policies.networks",
+               "eval.latency",
                "eval.bench", "eval.ablate", "deploy.command", "eval.export", "eval.studies", "reproduce",
                "viz.outputs"]
 

@@ -43,7 +43,9 @@ SELECT_MARGIN = D_SAFE  # inflated safety margin used by the feasibility selecto
 DUMMY_DIST = 5.0     # surface distance of a padded (absent) obstacle [m]
 
 # --- seed ranges: scenario families never overlap ------------------------------------------
-SEED_BASE = {"train": 0, "val": 10_000_000, "eval": 20_000_000}
+# (``broad-*``: the wider family of pierflow.env.scenarios.sample_broad, its own three ranges)
+SEED_BASE = {"train": 0, "val": 10_000_000, "eval": 20_000_000,
+             "broad-train": 30_000_000, "broad-val": 40_000_000, "broad-eval": 50_000_000}
 SEED_SPAN = 10_000_000
 
 # --- paths ---------------------------------------------------------------------------------

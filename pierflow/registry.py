@@ -26,15 +26,19 @@ BASE = {
     "pierflow": "pierflow.policies.pierflow_controller:make_controller",
     "pierflow-fp32": "pierflow.policies.pierflow_controller:make_fp32",
     "pierflow-action-only": "pierflow.policies.pierflow_controller:make_action_only",
+    # the same recipes trained on the broad family (reproduce --profile broad)
+    "pierflow-broad": "pierflow.policies.pierflow_controller:make_broad",
+    "bc-broad": "pierflow.policies.bc:make_broad",
 }
 PAPER_CONTROLLERS = ("mpc", "cbf", "bc", "ddpm", "ddim", "pierflow")
 # the learned controllers of Table II behind the safety filter, each a row beside the unfiltered one
-SHIELDED = {f"{n}-shielded": n for n in ("pierflow", "bc", "ddim", "ddpm")}
+SHIELDED = {f"{n}-shielded": n for n in ("pierflow", "bc", "ddim", "ddpm", "pierflow-broad", "bc-broad")}
 SHIELD_FACTORY = "pierflow.policies.shield:wrap"
 REGISTRY = {**BASE, **{name: SHIELD_FACTORY for name in SHIELDED}}
 # the learned controllers: their factories take ``backend=`` (``pierflow.policies.ort_backend.BACKENDS``);
 # ``pierflow-fp32`` takes it and stays on torch (it is the float32 twin by definition)
-LEARNED = ("bc", "ddpm", "ddim", "pierflow", "pierflow-fp32", "pierflow-action-only", *SHIELDED)
+LEARNED = ("bc", "ddpm", "ddim", "pierflow", "pierflow-fp32", "pierflow-action-only", "pierflow-broad", "bc-broad",
+           *SHIELDED)
 
 
 class UnknownControllerError(PierflowError, ValueError):

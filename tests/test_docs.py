@@ -171,5 +171,5 @@ def test_the_record_is_a_page_of_the_book_and_keeps_its_topics():
     index = (ROOT / "book" / "index.md").read_text()
     assert re.search(r"```\{toctree\}[^`]*\ntrials\n", index)
     heads = re.findall(r"^## (.+)$", TRIALS.read_text(), re.M)
-    assert heads == ["Protocol", "Recipe", "Selector and shield", "Diffusion", "Machines"]
+    assert heads == ["Protocol", "Recipe", "Selector and shield", "Beyond the family", "Diffusion", "Machines"]
     assert "The safety filter's settings: the rule, fixed before the results" in TRIALS.read_text()

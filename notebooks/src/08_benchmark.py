@@ -236,13 +236,102 @@ else:
     viz_bench.draw_failures(cases_c, "pierflow-shielded", saved_c);
 
 # %% [markdown]
+# ## Beyond the family: the same controllers where the paper did not look
+#
+# Every case above comes from one narrow family: the goal at (3, 3) straight ahead, three obstacles
+# crossing the corridor.  Coursework does not stay there.  The **broad** family
+# (`scenarios.sample_broad`, its own seed ranges `broad-train`, `broad-val`, `broad-eval`) puts the
+# goal in any direction at 1.5-5 m, with 1-6 obstacles of radius 0.15-0.4 m, about a third of them
+# static, and starts at rest or moving in any heading.  A few of its evaluation cases:
+
+# %%
+from pierflow.env import scenarios
+from pierflow.eval import generalisation as gen
+from pierflow.viz import generalisation as viz_gen
+from pierflow.viz.env import draw_scenario_grid
+
+draw_scenario_grid(scenarios.suite("broad-eval", 6), cols=6, size=2.6);
+
+# %% [markdown]
+# A policy that imitates an expert learns the expert's actions on the states the expert visited.
+# Off those states it has no teacher: this is *distribution shift*, the classic limit of imitation
+# learning.  The observation helps (it is body-frame, goal-relative and keeps the $K = 3$ nearest
+# threats, so a goal "to the left" is a goal to the left wherever the robot stands), but in the paper's
+# family every goal lies dead ahead, so "to the left" was never in the data.
+#
+# `python -m pierflow reproduce --profile broad` (`data/results/reproduce_broad.json`) collects 2000
+# expert rollouts on `broad-train`, trains PIER-Flow and BC-MLP on them with the shipped recipe
+# (checkpoints chosen on `broad-val`), and runs every controller on 1000 cases of each family:
+# `data/results/generalisation.json`.  The two new policies are `load_controller("pierflow-broad")`
+# and `load_controller("bc-broad")`; their weights are stored in int8, one scale per row
+# (`pierflow.policies.storage`), to keep the repository small.
+
+# %%
+from pierflow.io import read_json
+
+gen_table = read_json(gen.SHIPPED, "generalisation results") if gen.SHIPPED.exists() else None
+if gen_table is None:
+    print(f"{gen.SHIPPED} is missing: python -m pierflow reproduce --profile broad --ship makes it")
+else:
+    display(Markdown(viz_gen.markdown_table(gen_table)))
+
+# %% [markdown]
+# Where do the failures sit?  The broad cases split by obstacle count, by start-goal distance and by
+# the goal's bearing off the robot's heading at the start (the paper's family is all in the first
+# bin, 0-45 degrees).
+
+# %%
+if gen_table is not None:
+    display(Markdown(viz_gen.breakdown_markdown(gen_table, "broad", "by_bearing")))
+    viz_gen.figure(gen_table);
+
+# %% [markdown]
+# The paper-family PIER-Flow's collisions on broad cases, replayed alone, then the same cases under
+# the policy trained on the broad family.
+
+# %%
+if gen_table is not None:
+    sids = gen.failed_cases(gen_table, "broad", "pierflow", "collision")[:book.scale(6, 2)]
+    cases_b, res_b = bench.rerun([{"scenario": s} for s in sids], "pierflow")
+    viz_bench.draw_failures(cases_b, "pierflow", res_b);
+    if "pierflow-broad" in bench.available(["pierflow-broad"]):
+        _, res_bb = bench.rerun([{"scenario": s} for s in sids], "pierflow-broad")
+        print("PIER-Flow (broad) on the same cases:", [r.outcome for r in res_bb])
+        viz_bench.draw_failures(cases_b, "pierflow-broad", res_bb);
+
+# %% [markdown]
+# ### Your own scenario
+#
+# A scenario is a small JSON file (DESIGN.md's format, `scenarios.load` checks every field and names the
+# one that is wrong).  Edit this one: put the goal behind the robot, add a static wall of discs, make an
+# obstacle chase the robot.  Then run both policies and their expert on it.
+
+# %%
+my_case = {"version": 1, "scenarios": [{
+    "id": "my-wall",
+    "start": {"x": 0.0, "y": 0.0, "theta": 0.0, "vx": 0.0, "vy": 0.0, "omega": 0.0},
+    "goal": {"x": -1.0, "y": 3.0, "theta": 0.0},            # behind and to the left of the robot
+    "obstacles": [{"x": -0.5 + 0.45 * i, "y": 1.5, "vx": 0.0, "vy": 0.0, "radius": 0.2} for i in range(4)]
+                 + [{"x": -2.0, "y": 2.2, "vx": 0.6, "vy": 0.0, "radius": 0.25}],
+    "max_time_s": 7.75}]}
+path = Path("results") / "my_scenario.json"
+path.parent.mkdir(exist_ok=True)
+path.write_text(json.dumps(my_case, indent=1))
+mine = scenarios.load(path)[0]
+runs = gen.run_controllers(mine, ["mpc", "pierflow", "pierflow-broad"])
+print({name: (r.outcome, round(r.time_s, 2)) for name, r in runs.items()})
+viz_gen.draw_controllers(mine, runs);
+
+# %% [markdown]
 # ## Exercises
 #
 # 1. Rerun the live benchmark with 500 cases.  Which differences between controllers survive the
 #    Wilson intervals?
 # 2. Make a harder family: edit a copy of `scenarios.sample` to use five obstacles, write 200 cases
 #    with `scenarios.save`, and benchmark them with `python -m pierflow bench --scenarios FILE`.
-#    Which controller degrades most?
+#    Which controller degrades most?  Then run `pierflow-broad` on the same file.
+# 6. Draw the broad family's failures of BC-MLP (broad) by obstacle count.  Which of the observation's
+#    choices (the $K = 3$ threats, the dummy distance of an absent obstacle) would you change first?
 # 3. The latency column is single-query.  Time `controller.plan_batch` on 2000 views at once and
 #    compute the *throughput* per decision.  Why is that not the number a robot cares about?
 # 4. Replay a CBF timeout and plot its speed over time.  Where does it freeze, and which constraint is

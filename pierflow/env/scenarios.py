@@ -10,6 +10,12 @@ random body velocities (|v| <= 0.5 m/s per axis); the goal is (3, 3) at heading 
 obstacles of radius 0.2-0.3 m sit along the start-goal corridor (at about 30 %, 50 % and
 70 % of the way, jittered) with a lateral offset of 0.3-1.5 m to either side and move
 perpendicular to the nominal path, towards it, at a uniform random speed up to 1.0 m/s.
+
+Beyond it, the ``broad`` family (``sample_broad``, version ``FAMILY_VERSIONS["broad"]``) with
+its own three seed ranges ``broad-train``, ``broad-val`` and ``broad-eval``: goals in any
+direction at 1.5-5 m, 1-6 obstacles (some static) of radius 0.15-0.4 m, and starts at rest or
+moving, in any heading.  ``split(family, part)`` names a range (``split("broad", "eval")`` is
+``"broad-eval"``; the paper's are plain ``train`` / ``val`` / ``eval``).
 """
 from __future__ import annotations
 
@@ -26,7 +32,9 @@ from ..io import atomic_write_text
 from . import protocol as protocols
 
 FORMAT_VERSION = 1
-FAMILIES = tuple(SEED_BASE)
+FAMILIES = tuple(SEED_BASE)          # every seed range a scenario can be drawn from
+FAMILY_VERSIONS = {"paper": 1, "broad": 1}   # bump when a generator's draws change
+PARTS = ("train", "val", "eval")
 
 
 class ScenarioError(PierflowError, ValueError):
@@ -74,14 +82,51 @@ def family_seed(family: str, index: int) -> int:
     return SEED_BASE[family] + index
 
 
-def sample(seed: int, family: str | None = None, n_obstacles: int = 3, protocol=None) -> Scenario:
-    """Draw one scenario of the paper's family from an integer seed.
+def split(family: str, part: str) -> str:
+    """The seed range of ``part`` (train / val / eval) of ``family`` (paper or broad): a
+    range name passes through, so ``split("val", "eval")`` is ``"val"``."""
+    if family in SEED_BASE:
+        return family
+    if family not in FAMILY_VERSIONS or part not in PARTS:
+        raise ScenarioError(f"unknown scenario family {family!r} or part {part!r}; families: "
+                            f"{', '.join(FAMILY_VERSIONS)} (or a range: {', '.join(FAMILIES)})")
+    return part if family == "paper" else f"{family}-{part}"
+
+
+def family_of(name: str) -> str:
+    """The family a seed range belongs to: ``"broad"`` for ``broad-*``, else ``"paper"``."""
+    return name.split("-", 1)[0] if "-" in name else "paper"
+
+
+def sample(seed: int, family: str | None = None, n_obstacles: int | None = None, protocol=None) -> Scenario:
+    """Draw one scenario from an integer seed: of the paper's family, or of ``broad`` when
+    ``family`` is one of its ranges (``sample_broad``).
 
     With ``family`` given, ``seed`` is an index inside that family's seed range.  The scenario
     carries the time limit of ``protocol`` (a name or ``Protocol``; default ``paper``).
+    ``n_obstacles`` fixes the obstacle count (the paper's family: 3; broad: drawn from 1-6).
     """
     gseed = family_seed(family, seed) if family else int(seed)
     rng = np.random.default_rng(gseed)
+    draw = _broad if family and family_of(family) == "broad" else _paper
+    start, goal, obstacles = draw(rng, n_obstacles)
+    sid = f"{family}-{seed:07d}" if family else f"seed-{gseed}"
+    return Scenario(id=sid, start=start, goal=goal, obstacles=np.array(obstacles).reshape(-1, 5),
+                    max_time_s=protocols.get(protocol).max_time_s, seed=gseed)
+
+
+def _clear(pos, radius, p0, goal, obstacles, start_gap: float = 0.5, goal_gap: float = 0.3) -> bool:
+    """An obstacle at ``pos`` starts clear of the robot (surface gap > ``start_gap``), of the goal
+    (> ``goal_gap``) and of the obstacles placed so far (> 0.05 m)."""
+    clear_start = np.linalg.norm(pos - p0) - radius - R_ROB
+    clear_goal = np.linalg.norm(pos - goal[:2]) - radius - R_ROB
+    clear_others = min((np.linalg.norm(pos - o[:2]) - radius - o[4] for o in obstacles), default=1.0)
+    return clear_start > start_gap and clear_goal > goal_gap and clear_others > 0.05
+
+
+def _paper(rng, n_obstacles):
+    """The paper's family (module docstring): goal (3, 3), three corridor obstacles."""
+    n_obstacles = 3 if n_obstacles is None else n_obstacles
     heading = math.pi / 4
     goal = np.array([3.0, 3.0, heading])
     start = np.zeros(6)
@@ -103,20 +148,62 @@ def sample(seed: int, family: str | None = None, n_obstacles: int = 3, protocol=
             speed = rng.uniform(0.0, 1.0)
             pos = p0 + s * along + offset * normal
             vel = -side * speed * normal
-            clear_start = np.linalg.norm(pos - p0) - radius - R_ROB
-            clear_goal = np.linalg.norm(pos - goal[:2]) - radius - R_ROB
-            clear_others = min((np.linalg.norm(pos - o[:2]) - radius - o[4] for o in obstacles),
-                               default=1.0)
-            if clear_start > 0.5 and clear_goal > 0.3 and clear_others > 0.05:
+            if _clear(pos, radius, p0, goal, obstacles):
                 break
         obstacles.append([pos[0], pos[1], vel[0], vel[1], radius])
-    sid = f"{family}-{seed:07d}" if family else f"seed-{gseed}"
-    return Scenario(id=sid, start=start, goal=goal, obstacles=np.array(obstacles).reshape(-1, 5),
-                    max_time_s=protocols.get(protocol).max_time_s, seed=gseed)
+    return start, goal, obstacles
+
+
+BROAD = {"goal_m": (1.5, 5.0), "obstacles": (1, 6), "radius_m": (0.15, 0.4), "p_static": 0.3,
+         "p_rest": 0.5, "speed_mps": (0.2, 1.0), "offset_m": 1.5, "along": (0.15, 0.85),
+         "heading_jitter_rad": math.pi / 4, "tries": 200}
+
+
+def _broad(rng, n_obstacles):
+    """The ``broad`` family, version 1 (``BROAD`` holds its numbers).
+
+    The robot starts within +-0.2 m of the origin in a uniform heading, at rest (probability
+    ``p_rest``) or with body velocities up to 0.5 m/s per axis.  The goal lies in a uniform
+    direction at 1.5-5 m, with the start's heading (the expert does not turn).  1-6 obstacles
+    of radius 0.15-0.4 m sit along the start-goal corridor (15-85 % of the way, up to 1.5 m to
+    either side); each is static with probability ``p_static``, else it moves at 0.2-1 m/s
+    towards the path, its direction jittered by up to 45 degrees.  An obstacle that cannot be
+    placed clear of start (0.5 m), goal (0.3 m, so no goal lies inside a static one: the
+    protocol's refusal rules) and the others in ``tries`` draws is left out.
+    """
+    b = BROAD
+    n = int(rng.integers(b["obstacles"][0], b["obstacles"][1] + 1)) if n_obstacles is None else n_obstacles
+    start = np.zeros(6)
+    start[0:2] = rng.uniform(-0.2, 0.2, size=2)
+    start[2] = rng.uniform(-math.pi, math.pi)
+    if rng.random() >= b["p_rest"]:
+        start[3:5] = rng.uniform(-0.5, 0.5, size=2)
+    bearing, dist = rng.uniform(-math.pi, math.pi), rng.uniform(*b["goal_m"])
+    along = np.array([math.cos(bearing), math.sin(bearing)])
+    p0 = start[:2]
+    goal = np.array([*(p0 + dist * along), start[2]])
+    normal = np.array([-along[1], along[0]])
+    obstacles = []
+    for _ in range(n):
+        for _ in range(b["tries"]):
+            side = rng.choice([-1.0, 1.0])
+            pos = p0 + dist * rng.uniform(*b["along"]) * along + side * rng.uniform(0.0, b["offset_m"]) * normal
+            radius = rng.uniform(*b["radius_m"])
+            vel = np.zeros(2)
+            if rng.random() >= b["p_static"]:
+                turn = rng.uniform(-b["heading_jitter_rad"], b["heading_jitter_rad"])
+                c, s_ = math.cos(turn), math.sin(turn)
+                towards = -side * normal
+                vel = rng.uniform(*b["speed_mps"]) * np.array([c * towards[0] - s_ * towards[1],
+                                                               s_ * towards[0] + c * towards[1]])
+            if _clear(pos, radius, p0, goal, obstacles):
+                obstacles.append([pos[0], pos[1], vel[0], vel[1], radius])
+                break
+    return start, goal, obstacles
 
 
 def suite(family: str, n: int, start: int = 0, protocol=None) -> list[Scenario]:
-    """``n`` consecutive members of a family, from index ``start``, under ``protocol``."""
+    """``n`` consecutive members of a family's seed range, from index ``start``, under ``protocol``."""
     return [sample(i, family, protocol=protocol) for i in range(start, start + n)]
 
 

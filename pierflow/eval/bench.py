@@ -58,6 +58,7 @@ LEARNED_MODE = "lockstep"
 # stream per episode).  Pipeline steps that run episodes record it, so a change of how episodes are
 # scored rebuilds them.
 EVALUATION_VERSION = 3
+FAMILY_CHOICES = ("eval", "val", "broad", "broad-eval", "broad-val")   # what --family accepts
 
 
 class BenchError(PierflowError):
@@ -79,13 +80,18 @@ def evaluation_suite(episodes: int, seed: int = 0, family: str = "eval"):
     """``episodes`` cases of ``family`` from index ``seed``, and their ``scenarios`` block.
 
     ``eval`` is the family Table II reports; ``val`` is the one to choose recipes and settings on.
+    A family name stands for its eval range (``broad`` is ``broad-eval``); ``broad-val`` is broad's
+    range to choose on.  Training ranges are refused: no benchmark runs on what a model saw.
     """
+    from ..env.scenarios import FAMILY_VERSIONS, family_of, split
     if episodes < 1 or seed < 0:
         raise BenchError("--episodes must be >= 1 and --seed >= 0")
-    if family not in ("eval", "val"):
-        raise BenchError(f"--family must be eval or val, got {family!r}")
-    scen = suite(family, episodes, start=seed)
-    return scen, {"source": f"{family} family, indices {seed}..{seed + episodes - 1}", "family": family,
+    if family not in FAMILY_CHOICES:
+        raise BenchError(f"--family must be one of {', '.join(FAMILY_CHOICES)}, got {family!r}")
+    name = split(family, "eval")
+    scen = suite(name, episodes, start=seed)
+    return scen, {"source": f"{name} family, indices {seed}..{seed + episodes - 1}", "family": name,
+                  "family_version": FAMILY_VERSIONS[family_of(name)],
                   "start": seed, "count": len(scen), "digest": ids_digest(scen)}
 
 
@@ -98,7 +104,7 @@ def file_suite(path):
 
 
 def scenario_from_id(sid: str):
-    """Rebuild an evaluation-family scenario from its id (``"eval-0000123"``)."""
+    """Rebuild a family's scenario from its id (``"eval-0000123"``, ``"broad-eval-0000042"``)."""
     from ..env.scenarios import FAMILIES, sample
     family, _, index = sid.rpartition("-")
     if family not in FAMILIES or not index.isdigit():
@@ -493,8 +499,9 @@ def add_cli(sub) -> None:
     src.add_argument("--episodes", type=int, help="evaluation-family cases")
     src.add_argument("--scenarios", help="a scenario JSON file instead of the family")
     p.add_argument("--seed", type=int, default=0, help="first index of the family (with --episodes)")
-    p.add_argument("--family", choices=["eval", "val"], default="eval",
-                   help="eval: the Table II cases; val: the validation family, for choosing settings")
+    p.add_argument("--family", choices=FAMILY_CHOICES, default="eval",
+                   help="eval: the Table II cases; val: the validation family, for choosing settings; "
+                        "broad (= broad-eval) / broad-val: the wider family's (pierflow.env.scenarios)")
     p.add_argument("--shard", help="run only part i of n of the scenarios (i/n); join with bench-merge")
     p.add_argument("--workers", type=int, default=2, help="processes for MPC / CBF episodes")
     p.add_argument("--batch-size", type=int, default=None, help="lockstep batch (default: all episodes)")

@@ -2,7 +2,8 @@
 
 Protocol
     * Attempt ``a`` (0, 1, 2, ...) runs the training-family scenario with index
-      ``scenario_index(seed, shard, a)`` (``scenarios.sample(index, "train")``).
+      ``scenario_index(seed, shard, a)`` (``scenarios.sample(index, "train")``; with
+      ``family="broad"`` the ``broad-train`` range instead).
     * At every control step the MPC replans (``execute_steps = 1``); the sample is the
       observation S_t (Eq. 3), the expert chunk A^expert (H x 3, unscaled) and the robot state.
       The first command is executed by the lagged chassis of ``pierflow.env.sim``.
@@ -147,7 +148,7 @@ def collect_chunk(job: dict) -> dict:
     eps, outcomes, seeds, steps, solve_ms, kicks = [], [], [], [], 0.0, [0, 0]
     for a in range(job["a0"], job["a1"]):
         idx = scenario_index(job["seed"], tuple(job["shard"]), a)
-        sc = scenarios.sample(idx, "train", protocol=job["protocol"])
+        sc = scenarios.sample(idx, job.get("family", "train"), protocol=job["protocol"])
         samples, outcome, st = run_expert_episode(sc, ctl, job["perturb_prob"], job["protocol"])
         outcomes.append(outcome)
         seeds.append(int(sc.seed))
@@ -210,17 +211,38 @@ class Job:
     chunk: int
     protocol: object
     parts: Path
+    family: str = "train"
 
     def fingerprint(self) -> dict:
         return {"format": "pierflow-collect-parts", "version": 1, "seed": self.seed, "shard": list(self.shard),
                 "solver": self.solver, "perturb_prob": self.perturb_prob, "chunk": self.chunk,
                 "constants": _constants(), "expert": _expert_meta(self.solver),
-                "protocol": self.protocol.to_dict()}
+                "protocol": self.protocol.to_dict(), **_family_key(self.family)}
 
     def chunk_job(self, c: int) -> dict:
         return {"chunk": c, "a0": c * self.chunk, "a1": (c + 1) * self.chunk, "seed": self.seed,
                 "shard": list(self.shard), "solver": self.solver, "perturb_prob": self.perturb_prob,
-                "path": str(_part_path(self.parts, c)), "protocol": self.protocol.name}
+                "path": str(_part_path(self.parts, c)), "protocol": self.protocol.name, "family": self.family}
+
+
+def _family_key(family: str) -> dict:
+    """``{"family": ...}`` beside the paper's training range only (old parts folders still match)."""
+    return {} if family == "train" else {"family": family}
+
+
+def _family_version(family: str) -> dict:
+    """The generator's version in a dataset's meta, beside the paper's range only (its datasets stay as they were)."""
+    return {} if family == "train" else {"family_version": scenarios.FAMILY_VERSIONS[scenarios.family_of(family)]}
+
+
+def training_range(family: str | None) -> str:
+    """The training seed range of ``family`` (``paper``/``train``: ``train``; ``broad``: ``broad-train``);
+    a validation or evaluation range is refused, so no benchmark case is ever collected."""
+    name = scenarios.split(family or "train", "train")
+    if scenarios.family_of(name) not in scenarios.FAMILY_VERSIONS or not name.endswith("train"):
+        raise CollectError(f"--family {family}: experts are collected on a training range only "
+                           f"({', '.join(f for f in scenarios.FAMILIES if f.endswith('train'))})")
+    return name
 
 
 def _check_args(rollouts: int, workers: int, chunk: int, seed: int) -> None:
@@ -352,14 +374,15 @@ def _join(job: Job, n_chunks: int, target: int):
 def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), solver: str = "fatrop",
             perturb_prob: float = P_PERTURB, chunk: int = CHUNK, progress: bool = True,
             keep_parts: bool = False, max_chunks: int | None = None, command: str | None = None,
-            protocol=None):
+            protocol=None, family: str = "train"):
     """Collect ``rollouts`` kept expert episodes into ``out`` (see the module docstring).
 
     Episodes run under ``protocol`` (default ``paper``): only those that reach the goal within
     its time limit without a collision are kept, and ``meta["protocol"]`` records it.
     ``max_chunks`` stops after that many chunks have been *run in this call* (used to test
     resuming); the function then returns ``None`` and leaves the parts folder in place.
-    Returns the written ``Dataset`` otherwise.
+    Returns the written ``Dataset`` otherwise.  ``family`` picks the training range
+    (``training_range``: the paper's ``train``, or ``broad`` for ``broad-train``).
     """
     from ..progress import bar as progress_bar
     _check_args(rollouts, workers, chunk, seed)
@@ -367,7 +390,7 @@ def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), s
     target = _shard_target(rollouts, shard)
     out = Path(out)
     job = Job(seed, shard, solver, perturb_prob, chunk, protocols.get(protocol),
-              out.with_name(out.name + ".parts"))
+              out.with_name(out.name + ".parts"), training_range(family))
     t0 = time.perf_counter()
     done = _open_parts(job)
     resumed = len(done)
@@ -383,7 +406,7 @@ def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), s
     if not book.reached():
         return None
     pieces, counts, tally = _join(job, book.prefix_kept()[1], target)
-    meta = {"kind": "expert", "family": "train", "seed": seed, "shard": list(shard),
+    meta = {"kind": "expert", "family": job.family, **_family_version(job.family), "seed": seed, "shard": list(shard),
             "rollouts_requested": rollouts, "kept": target, "attempts": tally["attempts"], "rejected": counts,
             "solver": solver, "expert": _expert_meta(solver), "perturb": {
                 "prob": perturb_prob, "sigma_pos": SIGMA_POS, "sigma_vel": SIGMA_VEL,
@@ -447,6 +470,7 @@ def add_cli(sub) -> None:
     p.add_argument("--rollouts", type=int, default=2000, help="successful episodes to keep (paper: 2000)")
     p.add_argument("--workers", type=int, default=1, help="parallel processes, one solver each")
     p.add_argument("--seed", type=int, default=0, help="selects a block of training-family scenarios")
+    p.add_argument("--family", default="paper", help="paper (the train range) or broad (broad-train)")
     p.add_argument("--shard", default=None, help="i/n: collect the i-th of n disjoint slices")
     p.add_argument("--solver", choices=("fatrop", "ipopt"), default="fatrop")
     p.add_argument("--perturb", type=float, default=P_PERTURB, help="perturbation probability per step")
@@ -467,7 +491,7 @@ def _cli_collect(args) -> int:
     t0 = time.perf_counter()
     ds = collect(args.rollouts, args.out, workers=args.workers, seed=args.seed, shard=parse_shard(args.shard),
                  solver=args.solver, perturb_prob=args.perturb, chunk=args.chunk, progress=not args.no_progress,
-                 keep_parts=args.keep_parts, command=cmd, protocol=args.protocol)
+                 keep_parts=args.keep_parts, command=cmd, protocol=args.protocol, family=args.family)
     print(f"wrote {args.out}: {ds.summary()}; {ds.meta['attempts']} attempts in "
           f"{time.perf_counter() - t0:.1f} s with {args.workers} worker(s)")
     return 0

@@ -133,3 +133,11 @@ def make_controller(checkpoint=None, **kwargs) -> BCController:
     model, _ = load_checkpoint(checkpoint or default_checkpoint("bc"), expect_kind="bc")
     kwargs.setdefault("backend", "auto")
     return BCController(model, **kwargs)
+
+
+def make_broad(checkpoint=None, **kwargs) -> BCController:
+    """``load_controller("bc-broad")``: BC-MLP trained on the ``broad`` family's expert data, the
+    fair baseline of ``pierflow-broad``."""
+    ctrl = make_controller(checkpoint or default_checkpoint("bc-broad"), **kwargs)
+    ctrl.name = "bc-broad"
+    return ctrl

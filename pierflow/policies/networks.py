@@ -166,10 +166,15 @@ def checkpoint_paths(path) -> tuple[Path, Path]:
 
 def save_checkpoint(path, model: PolicyModel, extra: dict | None = None) -> Path:
     """Write ``model`` as safetensors + JSON config, both atomically; returns the weights path."""
+    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    return save_state(path, model, state, extra)
+
+
+def save_state(path, model: PolicyModel, state: dict, extra: dict | None = None) -> Path:
+    """Write ``state`` (``model``'s weights, as stored: ``pierflow.policies.storage``) and the config."""
     from safetensors.torch import save_file
 
     wpath, cpath = checkpoint_paths(path)
-    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     with atomic_path(wpath) as tmp:
         save_file(state, str(tmp), metadata={"format_version": str(CHECKPOINT_VERSION)})
         digest = file_sha256(tmp)
@@ -216,9 +221,42 @@ def load_checkpoint(path, expect_kind: str | None = None, device="cpu") -> tuple
         state = load_file(str(wpath), device=str(device))
     except (SafetensorError, OSError, ValueError) as exc:
         raise CheckpointError(f"checkpoint {wpath}: cannot read weights ({exc})") from None
+    if cfg.get("storage"):                   # float16 / int8 weights (pierflow.policies.storage)
+        from .storage import unpack_state
+        state = unpack_state(state)
     try:
         model.load_state_dict(state, strict=True)
     except RuntimeError as exc:
         first = str(exc).splitlines()[0]
         raise CheckpointError(f"checkpoint {wpath}: weights do not fit a {kind!r} model ({first})") from None
     return model.to(device).eval(), cfg
+
+
+# ----------------------------------------------------------------------------------------
+# stored precision (pierflow.policies.storage): python -m pierflow pack SRC --dtype int8 --out DST
+# ----------------------------------------------------------------------------------------
+def pack_checkpoint(src, dst, dtype: str = "int8") -> dict:
+    """Write checkpoint ``src`` to ``dst`` with its weights stored in ``dtype``; returns dst's config."""
+    from .storage import MIN_PACKED, pack_state
+    model, cfg = load_checkpoint(src)
+    state, worst = pack_state(model.state_dict(), dtype)
+    extra = {k: v for k, v in cfg.items() if k not in ("format_version", "model", "weights", "sha256", "n_parameters")}
+    extra["storage"] = {"dtype": dtype, "min_packed": MIN_PACKED, "max_abs_weight_change": worst,
+                        "from": {"weights": str(src), "sha256": read_checkpoint_config(src)["sha256"]}}
+    save_state(dst, model, state, extra)
+    return read_checkpoint_config(dst)
+
+
+def add_cli(sub) -> None:
+    from .storage import DTYPES
+    p = sub.add_parser("pack", help="store a checkpoint's weights in float16 or int8 (per-row scales)")
+    p.add_argument("checkpoint", help="the source checkpoint (path without or with suffix)")
+    p.add_argument("--dtype", choices=DTYPES, default="int8")
+    p.add_argument("--out", required=True, help="the packed checkpoint (path without suffix)")
+    p.set_defaults(func=_cli_pack)
+
+
+def _cli_pack(args) -> int:
+    cfg = pack_checkpoint(args.checkpoint, args.out, args.dtype)
+    print(f"wrote {args.out} ({args.dtype}): largest weight change {cfg['storage']['max_abs_weight_change']:.2e}")
+    return 0

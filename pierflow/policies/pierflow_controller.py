@@ -44,7 +44,8 @@ from .selector import feasibility_cost, feasibility_cost_single
 BACKENDS = ort_backend.BACKENDS                 # the names every learned controller takes
 DEFAULT_BACKEND = ort_backend.DEFAULT_BACKEND   # what "auto" picks when onnxruntime is installed
 CHECKPOINTS = {"pierflow": CHECKPOINT_DIR / "pierflow",
-               "pierflow-action-only": CHECKPOINT_DIR / "pierflow-action-only"}
+               "pierflow-action-only": CHECKPOINT_DIR / "pierflow-action-only",
+               "pierflow-broad": CHECKPOINT_DIR / "pierflow-broad"}
 
 
 class PierFlowController(Controller):
@@ -231,6 +232,17 @@ def make_fp32(checkpoint=None, **kw) -> PierFlowController:
     kw.setdefault("name", "pierflow-fp32")
     kw["backend"] = "torch"
     return make_controller(checkpoint, **kw)
+
+
+def make_broad(checkpoint=None, **kw) -> PierFlowController:
+    """``load_controller("pierflow-broad")``: the same recipe trained on the ``broad`` family's
+    expert data (``reproduce --profile broad``; chapter 08)."""
+    model, cfg = load_policy(checkpoint, "pierflow-broad")
+    kw.setdefault("name", "pierflow-broad")
+    kw.setdefault("backend", "auto")
+    ctrl = PierFlowController(model, **kw)
+    ctrl.checkpoint_config = cfg
+    return ctrl
 
 
 def make_action_only(checkpoint=None, M: int = M_DEFAULT, k: int = 1, E: int = E_DEFAULT, latent_seed: int = 0,

@@ -8,7 +8,8 @@ measures that do track the loop are recorded per epoch by the trainer:
   sampler's first steps (t = 99, the first DDPM step; 84 and 72, DDIM's first two), on a fixed
   subset of the validation split, with fixed noise;
 * ``closed_loop``: success and collision rates of the model's controller driving
-  ``cases`` members of the **validation** scenario family under the paper protocol (lockstep,
+  ``cases`` members of the **validation** scenario family (of the dataset's family: ``val``
+  or ``broad-val``) under the paper protocol (lockstep,
   float32 torch; a diffusion model is scored with its DDIM-8 sampler, 12x cheaper than DDPM-100).
 
 Evaluation-family cases (Table II) are never used for selection.
@@ -52,14 +53,23 @@ def controller_for(model):
     raise ValueError(f"no controller for model kind {kind!r}")
 
 
-def closed_loop(model, cases: int = 200, start: int = 0, protocol=None) -> dict:
-    """``{"cl_success", "cl_collision", "cl_timeout", "cl_cases"}`` on validation-family cases."""
+def val_range(meta) -> str:
+    """The validation range that belongs to a dataset's training family (``meta["family"]``):
+    ``val`` for the paper's ``train``, ``broad-val`` for ``broad-train``."""
+    from ..env.scenarios import family_of, split
+    fam = meta.get("family", "train") if isinstance(meta, dict) else "train"
+    return split(family_of(fam), "val") if fam.endswith("train") else "val"
+
+
+def closed_loop(model, cases: int = 200, start: int = 0, protocol=None, family: str = "val") -> dict:
+    """``{"cl_success", "cl_collision", "cl_timeout", "cl_cases"}`` on validation-family cases
+    (``family``: the paper's ``val``, or ``broad-val`` for a model of the broad family)."""
     from ..env.scenarios import suite
     from ..env.sim import run_batch
     if cases < 1:
         return {}
     with torch_threads(None), torch.inference_mode():      # the controller's own count, restored after
-        res = run_batch(suite("val", cases, start, protocol=protocol), controller_for(model), protocol=protocol)
+        res = run_batch(suite(family, cases, start, protocol=protocol), controller_for(model), protocol=protocol)
     n = len(res)
     rate = {o: sum(r.outcome == o for r in res) / n for o in ("success", "collision", "timeout")}
     return {"cl_success": rate["success"], "cl_collision": rate["collision"], "cl_timeout": rate["timeout"],

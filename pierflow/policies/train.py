@@ -219,6 +219,7 @@ class Run:
     closed_loop_cases: int = 0
     patience: int | None = None
     ema: float = 0.0
+    val_family: str = "val"      # the scenario range of the closed-loop score (the dataset's family)
 
 
 @dataclass
@@ -237,8 +238,10 @@ class Progress:
 def _prepare(run: Run, data_path, model_kwargs, init_from, log):
     """Data split, a fresh model with its normaliser fitted on the training split, warm start."""
     from ..expert import dataset as ds_mod
+    from . import selection
     ds, run.source, run.dhash = load_data(data_path)
     run.fingerprint = ds_mod.fingerprint(ds)
+    run.val_family = selection.val_range(ds.meta)
     train_idx, val_idx = (np.asarray(i) for i in ds_mod.split(ds, val_frac=VAL_FRAC, seed=SPLIT_SEED))
     if len(train_idx) == 0 or len(val_idx) == 0:
         raise TrainError(f"dataset {run.source}: too few episodes for a {1 - VAL_FRAC:.0%}/{VAL_FRAC:.0%} split")
@@ -343,7 +346,7 @@ def _validate(run: Run, model, va_obs, va_act, epoch: int) -> dict:
     terms.update(selection.x0_errors(model, va_obs, va_act))
     last = epoch + 1 == run.epochs
     if run.closed_loop_every and ((epoch + 1) % run.closed_loop_every == 0 or last):
-        terms.update(selection.closed_loop(model, run.closed_loop_cases))
+        terms.update(selection.closed_loop(model, run.closed_loop_cases, family=run.val_family))
     return terms
 
 
@@ -521,7 +524,8 @@ def _extra(run: Run, prog: Progress, wall: float) -> dict:
                          **({"weight_average": {"decay": run.ema, "warmup": "(1 + n) / (10 + n)"}} if run.ema else {}),
                          "seed": run.seed, "device": str(run.device), "max_batches": run.max_batches,
                          "selection": {"by": run.select, "closed_loop_every": run.closed_loop_every,
-                                       "closed_loop_cases": run.closed_loop_cases, "patience": run.patience},
+                                       "closed_loop_cases": run.closed_loop_cases, "patience": run.patience,
+                                       **({"closed_loop_family": run.val_family} if run.val_family != "val" else {})},
                          "wall_s": round(wall, 2),
                          "seconds_per_epoch": round(float(np.mean([h["seconds"] for h in history])), 2),
                          "best_train": best["train"], "best_val": best["val"],

@@ -25,11 +25,10 @@ import json
 import time
 from pathlib import Path
 
-from ..config import CHECKPOINT_DIR, RESULTS_DIR
-from ..errors import PierflowError
+from ..config import RESULTS_DIR
 from ..io import atomic_write_json, atomic_write_text, read_json
 from ..registry import PAPER_CONTROLLERS
-from . import stages
+from . import broad, stages
 from .steps import PIPELINE_VERSION, ReproduceError, Step, digest, run_step
 
 __all__ = ["PIPELINE_VERSION", "PROFILES", "ReproduceError", "Step", "digest", "run", "summary_lines"]
@@ -63,6 +62,8 @@ PROFILES = {
              "ablate_episodes": 2000, **_ABLATE, "deploy_controllers": list(DEPLOY_CONTROLLERS), "workers": 2,
              "protocol": "paper"},
 }
+# beyond the paper's family: the same recipe on the broad family, and the generalisation table (broad.py)
+PROFILES["broad"] = broad.settings(PROFILES["full"], TABLE_ROWS)
 
 
 def _settings(profile: str, overrides: dict | None) -> dict:
@@ -83,7 +84,7 @@ def _settings(profile: str, overrides: dict | None) -> dict:
 def _bench_shipped(root, cfg, log) -> dict:
     """Table II of the shipped checkpoints (profile ``reference``): one step for every row."""
     names = list(cfg["controllers"])
-    models = {c: _shipped_hash(m) for c, m in stages.CHECKPOINT_OF.items() if c in names}
+    models = {c: stages.shipped_hash(m) for c, m in stages.CHECKPOINT_OF.items() if c in names}
     step = Step(root, "bench", {"controllers": names, "episodes": cfg["episodes"], "seed": cfg["eval_seed"],
                                 "latency_queries": cfg["latency_queries"], "workers": cfg["workers"],
                                 "protocol": cfg["protocol"], "models": models,
@@ -103,15 +104,6 @@ def _bench_shipped(root, cfg, log) -> dict:
         return {k: str(v) for k, v in paths.items()}
 
     return run_step(step, work, log)
-
-
-def _shipped_hash(model: str) -> str | None:
-    """The SHA-256 (12 hex) of a shipped checkpoint, so the reference run follows the weights."""
-    from ..policies.networks import read_checkpoint_config
-    try:
-        return read_checkpoint_config(CHECKPOINT_DIR / model)["sha256"][:12]
-    except PierflowError:
-        return None
 
 
 def _trained(root, cfg, profile, data_rec, log, only=None) -> tuple[dict, dict]:
@@ -173,6 +165,13 @@ def run(profile: str = DEFAULT_PROFILE, root=None, overrides: dict | None = None
             raise ReproduceError("--ship ships a run that trains its models: use --profile full")
         records = {"bench": _bench_shipped(root, cfg, log)}
         return _report(root, profile, cfg, records, time.perf_counter() - t_all, log)
+    if profile == "broad":
+        records = broad.run(root, cfg, profile, log, only)
+        out = _report(root, profile, cfg, records, time.perf_counter() - t_all, log)
+        if ship:
+            from .manifest import ship as do_ship
+            do_ship(records, profile, cfg, log=log)
+        return out
     records: dict = {}
     records["collect"], _ = stages.collect(root, cfg, profile, log, need_files=_untrained(root, cfg))
     records["dataset-info"] = stages.dataset_info(root, records["collect"], log)
@@ -227,7 +226,7 @@ def _report(root: Path, profile: str, cfg: dict, records: dict, wall: float, log
                      f"{rec['wall_s']:.1f} |")
     built = sum(rec["wall_s"] for rec in records.values())
     lines += ["", f"Sum of the steps' build times: {built:.0f} s ({built / 3600:.2f} h)."]
-    for name in ("bench", "table", "ablate", "deploy"):
+    for name in ("bench", "table", "ablate", "deploy", "generalisation"):
         if name in records:
             table = Path(records[name]["outputs"]["table"])
             lines += ["", f"## {name}", "", table.read_text()]
@@ -265,18 +264,31 @@ def add_cli(sub) -> None:
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--profile", choices=tuple(PROFILES), default=DEFAULT_PROFILE,
                    help="reference: the shipped models on held-out cases; quick: a demonstration of the "
-                        "pipeline on tiny data (not a result); full: the paper's scale from nothing")
+                        "pipeline on tiny data (not a result); full: the paper's scale from nothing; broad: the same recipe on the "
+                        "broad family, and every controller on both families (chapter 08)")
     p.add_argument("--root", default=None, help="where the step folders go (default results/reproduce)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override one profile setting, e.g. --set episodes=100 (repeatable)")
+    p.add_argument("--family", choices=["paper", "broad"], default=None,
+                   help="the scenario family to train and evaluate on: broad is --profile broad")
     p.add_argument("--only", choices=["train"], default=None, help="train: stop after the training steps")
     p.add_argument("--ship", action="store_true",
-                   help="copy the run's checkpoints and results into data/ and write data/results/reproduce_full.json")
+                   help="copy the run's checkpoints and results into data/ and write the manifest "
+                        "data/results/reproduce_<profile>.json (profiles full and broad)")
     p.set_defaults(func=_cli)
+
+
+def _profile(profile: str, family: str | None) -> str:
+    """The profile that ``--profile`` and ``--family`` name together (``--family broad``: ``broad``)."""
+    if family == "broad" and profile not in (DEFAULT_PROFILE, "broad"):
+        raise ReproduceError(f"--family broad is the profile broad; it cannot go with --profile {profile}")
+    if family == "paper" and profile == "broad":
+        raise ReproduceError("--profile broad trains on the broad family; drop --family paper")
+    return "broad" if family == "broad" else profile
 
 
 def _cli(args) -> int:
     t0 = time.perf_counter()
-    run(args.profile, root=args.root, overrides=_parse_set(args.set), only=args.only, ship=args.ship)
+    run(_profile(args.profile, args.family), root=args.root, overrides=_parse_set(args.set), only=args.only, ship=args.ship)
     print(f"total wall time {time.perf_counter() - t0:.1f} s")
     return 0

@@ -1,7 +1,8 @@
 """Shipping a full run: its outputs copied into ``data/`` and the manifest that ties them together.
 
 ``ship(records)`` copies each step's files to their place in ``data/`` (``SHIPPED``), byte for
-byte and atomically, and writes ``data/results/reproduce_full.json``: for every step its
+byte and atomically, and writes ``data/results/reproduce_<profile>.json`` (``full``; ``broad``
+ships ``SHIPPED_BROAD`` into ``reproduce_broad.json``): for every step its
 stand-alone command, configuration hash, wall time, machine and finish time, and for every file
 its SHA-256 and where it is shipped.  ``check(manifest)`` recomputes the hashes of the shipped
 files and lists those that no longer match (``tests/test_reproduce.py`` runs it).
@@ -16,6 +17,7 @@ from ..io import atomic_path, atomic_write_json, read_json
 from .steps import ReproduceError, file_sha256
 
 MANIFEST = DATA_DIR / "results" / "reproduce_full.json"
+MANIFEST_BROAD = DATA_DIR / "results" / "reproduce_broad.json"
 # step -> {output key: path under data/}; train-<kind> and the deploy files are added below
 SHIPPED = {
     "dataset-info": {"results": "results/expert_dataset.json"},
@@ -31,6 +33,13 @@ SHIPPED = {
 }
 for _kind in ("pierflow", "pierflow-action-only", "bc", "ddpm"):
     SHIPPED[f"train-{_kind}"] = {"weights": f"checkpoints/{_kind}.safetensors", "config": f"checkpoints/{_kind}.json"}
+# the broad profile's: the packed broad checkpoints and the generalisation table
+SHIPPED_BROAD = {"dataset-info-broad": {"results": "results/expert_dataset_broad.json"},
+                 "generalisation": {"results": "results/generalisation.json", "table": "results/generalisation.md",
+                                    "figure": "results/generalisation.png"}}
+for _kind in ("pierflow-broad", "bc-broad"):
+    SHIPPED_BROAD[f"pack-{_kind}"] = {"weights": f"checkpoints/{_kind}.safetensors", "config": f"checkpoints/{_kind}.json"}
+SHIPPED_BY_PROFILE = {"full": SHIPPED, "broad": SHIPPED_BROAD}
 
 
 def _copy(src: Path, dst: Path) -> None:
@@ -50,14 +59,14 @@ def _relative_command(command: str) -> str:
     return command.replace(f"{REPO_DIR.resolve()}/", "")
 
 
-def _verified(records: dict) -> None:
+def _verified(records: dict, shipped: dict = SHIPPED) -> None:
     """Refuse, before anything is copied, a step output whose bytes changed after its step finished,
     or a shipped one that is gone.  An output that is not shipped and not kept (the dataset, which
     its step's command rebuilds) stays in the manifest with its recorded hash."""
     for name, rec in records.items():
         for key, info in (rec.get("files") or {}).items():
             if not Path(info["path"]).is_file():
-                if key in SHIPPED.get(name, {}):
+                if key in shipped.get(name, {}):
                     raise ReproduceError(f"step {name}: {info['path']} is not there; rebuild the step")
                 continue
             if file_sha256(info["path"]) != info["sha256"]:
@@ -66,7 +75,10 @@ def _verified(records: dict) -> None:
 
 def ship(records: dict, profile: str, settings: dict, data_dir: Path = DATA_DIR, log=print) -> Path:
     """Copy the shipped outputs of ``records`` into ``data_dir`` and write the manifest there."""
-    _verified(records)
+    if profile not in SHIPPED_BY_PROFILE:
+        raise ReproduceError(f"--ship ships the profiles {', '.join(SHIPPED_BY_PROFILE)}, not {profile!r}")
+    shipped = SHIPPED_BY_PROFILE[profile]
+    _verified(records, shipped)
     steps, total = [], 0.0
     for name, rec in records.items():
         total += rec["wall_s"]
@@ -74,7 +86,7 @@ def ship(records: dict, profile: str, settings: dict, data_dir: Path = DATA_DIR,
         for key, info in (rec.get("files") or {}).items():
             entry = {"output": key, "built": _rel(info["path"]), "sha256": info["sha256"],
                      "kept": Path(info["path"]).is_file()}
-            dest = SHIPPED.get(name, {}).get(key)
+            dest = shipped.get(name, {}).get(key)
             if dest:
                 _copy(Path(info["path"]), Path(data_dir) / dest)
                 entry["shipped"] = f"data/{dest}"
@@ -85,7 +97,7 @@ def ship(records: dict, profile: str, settings: dict, data_dir: Path = DATA_DIR,
     doc = {"version": 1, "profile": profile, "settings": settings, "total_wall_s": round(total, 1),
            "total_wall_h": round(total / 3600, 3), "steps": steps,
            "command": f"python -m pierflow reproduce --profile {profile} --ship"}
-    out = Path(data_dir) / "results" / "reproduce_full.json"
+    out = Path(data_dir) / "results" / f"reproduce_{profile}.json"
     atomic_write_json(out, doc)
     log(f"shipped {sum(1 for s in steps for f in s['files'] if 'shipped' in f)} files into {data_dir}; "
         f"manifest {out} (total {total / 3600:.2f} h over {len(steps)} steps)")

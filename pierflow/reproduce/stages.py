@@ -17,7 +17,7 @@ from .steps import Step, run_step
 
 # which trained model each learned controller drives
 _MODEL_OF = {"pierflow": "pierflow", "pierflow-fp32": "pierflow", "pierflow-action-only": "pierflow-action-only",
-             "bc": "bc", "ddpm": "ddpm", "ddim": "ddpm"}
+             "bc": "bc", "ddpm": "ddpm", "ddim": "ddpm", "pierflow-broad": "pierflow-broad", "bc-broad": "bc-broad"}
 CHECKPOINT_OF = {**_MODEL_OF, **{s: _MODEL_OF[n] for s, n in SHIELDED.items()}}
 TORCH_LATENCY = ("bc", "ddpm", "ddim", "pierflow")   # the float32-torch latency run (the int8 one has all)
 ROW_PARTS = 8       # a Table II row that may run in parts does, each saved (an MPC row takes ~50 min)
@@ -31,17 +31,41 @@ def _shield_config(names) -> dict:
     return {"shield": dict(DEFAULTS)}
 
 
+def shipped_hash(model: str) -> str | None:
+    """The SHA-256 (12 hex) of a shipped checkpoint, so a run of shipped weights follows them."""
+    from ..config import CHECKPOINT_DIR
+    from ..errors import PierflowError
+    from ..policies.networks import read_checkpoint_config
+    try:
+        return read_checkpoint_config(CHECKPOINT_DIR / model)["sha256"][:12]
+    except PierflowError:
+        return None
+
+
 def _ckpt_files(prefix: Path) -> dict:
     from ..policies.networks import checkpoint_paths
     weights, config = checkpoint_paths(prefix)
     return {"weights": str(weights), "config": str(config)}
 
 
+def _family(cfg) -> str:
+    """The scenario family a profile trains on (``paper`` unless it names another)."""
+    return cfg.get("family", "paper")
+
+
+def _suffix(cfg) -> str:
+    """``-broad`` on the step names of a profile that trains on the broad family; ``""`` for the paper's."""
+    return "" if _family(cfg) == "paper" else f"-{_family(cfg)}"
+
+
 def collect_step(root, cfg) -> Step:
-    step = Step(root, "collect", {"rollouts": cfg["rollouts"], "seed": cfg["collect_seed"], "solver": "fatrop",
-                                  "protocol": cfg["protocol"]})
+    fam = _family(cfg)
+    step = Step(root, f"collect{_suffix(cfg)}", {"rollouts": cfg["rollouts"], "seed": cfg["collect_seed"],
+                                                "solver": "fatrop", "protocol": cfg["protocol"],
+                                                **({} if fam == "paper" else {"family": fam})})
     step.command = (f"python -m pierflow collect --rollouts {cfg['rollouts']} --workers {cfg['workers']} "
-                    f"--seed {cfg['collect_seed']} --protocol {cfg['protocol']} --out {step.dir}/dataset.npz")
+                    f"--seed {cfg['collect_seed']} --protocol {cfg['protocol']}"
+                    + ("" if fam == "paper" else f" --family {fam}") + f" --out {step.dir}/dataset.npz")
     return step
 
 
@@ -54,16 +78,17 @@ def collect(root, cfg, profile, log, need_files: bool = False) -> tuple[dict, St
         from ..expert.collect import collect as run_collect
         out = step.dir / "dataset.npz"
         ds = run_collect(cfg["rollouts"], out, workers=cfg["workers"], seed=cfg["collect_seed"], solver="fatrop",
-                         command=f"pierflow reproduce --profile {profile}", protocol=cfg["protocol"])
+                         command=f"pierflow reproduce --profile {profile}", protocol=cfg["protocol"],
+                         family=_family(cfg))
         return {"dataset": str(out), "samples": int(len(ds.obs)), "episodes": int(len(ds.episode_ends)),
                 "rejected": ds.meta.get("rejected") if isinstance(ds.meta, dict) else None}
 
     return run_step(step, work, log, need_files=need_files), step
 
 
-def dataset_info(root, data_rec: dict, log) -> dict:
+def dataset_info(root, data_rec: dict, log, suffix: str = "") -> dict:
     dataset = data_rec["outputs"]["dataset"]
-    step = Step(root, "dataset-info", {"data": data_rec["hash"]})
+    step = Step(root, f"dataset-info{suffix}", {"data": data_rec["hash"]})
     step.command = f"python -m pierflow dataset-info {dataset} --out {step.dir}/expert_dataset.json"
 
     def work(step):
@@ -82,7 +107,8 @@ def dataset_info(root, data_rec: dict, log) -> dict:
 def train_step(root, cfg, kind: str, data_hash: str, dataset) -> Step:
     """The step that trains ``kind`` with its recipe (``_recipe``)."""
     recipe, model_kwargs = _recipe(cfg, kind), _model_kwargs(cfg, kind)
-    step = Step(root, f"train-{kind}", {"kind": kind, "data": data_hash, **recipe, **model_kwargs})
+    fam = {} if _family(cfg) == "paper" else {"closed_loop_family": f"{_family(cfg)}-val"}
+    step = Step(root, f"train-{kind}{_suffix(cfg)}", {"kind": kind, "data": data_hash, **recipe, **model_kwargs, **fam})
     step.command = (f"python -m pierflow train --model {kind} --data {dataset} --out {step.dir / kind} "
                     f"--epochs {recipe['epochs']} --batch-size {recipe['batch_size']} --lr {recipe['lr']:g} "
                     f"--seed {recipe['seed']} --select {recipe['select']} --closed-loop-every {recipe['closed_loop_every']} "
@@ -128,21 +154,24 @@ def train(root, cfg, profile, kind: str, data_rec: dict, log) -> dict:
     return run_step(step, work, log)
 
 
-def bench_row(root, cfg, name: str, model: tuple | None, log) -> dict:
-    """One Table II row on the profile's evaluation cases; ``model``: ``(checkpoint, step hash)``."""
-    step = Step(root, f"bench-{name}", {"controller": name, "episodes": cfg["episodes"], "seed": cfg["eval_seed"],
-                                        "workers": cfg["workers"], "protocol": cfg["protocol"],
-                                        "model": model[1] if model else None,
-                                        "evaluation": EVALUATION_VERSION, **_shield_config([name])})
+def bench_row(root, cfg, name: str, model: tuple | None, log, family: str = "eval", tag: str = "") -> dict:
+    """One Table II row on the profile's evaluation cases of ``family`` (``bench --family``);
+    ``model``: ``(checkpoint, hash of the step or file that made it)``; ``tag`` goes into the step name."""
+    fam = {} if family == "eval" else {"family": family}
+    step = Step(root, f"bench-{tag}{name}", {"controller": name, "episodes": cfg["episodes"], "seed": cfg["eval_seed"],
+                                             "workers": cfg["workers"], "protocol": cfg["protocol"],
+                                             "model": model[1] if model else None, **fam,
+                                             "evaluation": EVALUATION_VERSION, **_shield_config([name])})
     ck = f" --checkpoint {model[0]}" if model else ""
     step.command = (f"python -m pierflow bench --controllers {name} --episodes {cfg['episodes']} "
-                    f"--seed {cfg['eval_seed']} --workers {cfg['workers']} --latency-queries 0 "
+                    f"--seed {cfg['eval_seed']}" + (f" --family {family}" if fam else "")
+                    + f" --workers {cfg['workers']} --latency-queries 0 "
                     f"--protocol {cfg['protocol']}{ck} --out {step.dir}/rows.json")
 
     def work(step):
         from ..eval import bench
         from ..io import atomic_write_json
-        scen, source = bench.evaluation_suite(cfg["episodes"], cfg["eval_seed"])
+        scen, source = bench.evaluation_suite(cfg["episodes"], cfg["eval_seed"], family)
         kwargs = {name: {"checkpoint": model[0]}} if model else {}
 
         def run(sc, src):

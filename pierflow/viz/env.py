@@ -57,6 +57,21 @@ def draw_goal(goal, ax=None, tol=0.1):
     return ax
 
 
+PAPER_BOX = (-1.0, 4.0)      # the view of the paper's family (start near 0, goal at (3, 3))
+
+
+def fit_view(ax, points, margin: float = 0.7) -> None:
+    """The paper family's square view when ``points`` (n x 2, metres) fit inside it with ``margin``,
+    else a square view around them (the broad family's goals lie in any direction)."""
+    pts = np.asarray(points, float).reshape(-1, 2)
+    lo, hi = pts.min(axis=0) - margin, pts.max(axis=0) + margin
+    if np.all(lo >= PAPER_BOX[0]) and np.all(hi <= PAPER_BOX[1]):
+        lo, hi = np.full(2, PAPER_BOX[0]), np.full(2, PAPER_BOX[1])
+    centre, half = (lo + hi) / 2, max(hi - lo) / 2
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+
+
 def draw_scenario(scenario, ax=None, t: float = 0.0, title=None):
     """The scenario at time ``t``: start, goal, obstacles (moved to ``t``)."""
     ax = _ax(ax)
@@ -64,8 +79,7 @@ def draw_scenario(scenario, ax=None, t: float = 0.0, title=None):
     draw_obstacles(scenario.obstacles_at(t), ax)
     draw_robot(scenario.start, ax)
     ax.plot([scenario.start[0], scenario.goal[0]], [scenario.start[1], scenario.goal[1]], ":", c="gray")
-    ax.set_xlim(-1.0, 4.0)
-    ax.set_ylim(-1.0, 4.0)
+    fit_view(ax, np.vstack([scenario.start[None, :2], scenario.goal[None, :2], scenario.obstacles[:, :2]]))
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(title or scenario.id)
@@ -180,4 +194,6 @@ def draw_episode(scenario, result, ax=None, title=None, every: int = 10):
         ax.plot([o[0], o[0] + o[2] * T], [o[1], o[1] + o[3] * T], "-", color=OBST_COLOR, alpha=0.3)
     draw_obstacles(scenario.obstacles_at(T), ax, margin=0, arrows=False, alpha=0.4)
     draw_trajectory(result.trajectory, ax, every=every)
+    fit_view(ax, np.vstack([scenario.start[None, :2], scenario.goal[None, :2], scenario.obstacles[:, :2],
+                            np.asarray(result.trajectory)[:, :2]]))
     return ax

@@ -24,13 +24,16 @@ LABELS = {"mpc": "MPC", "cbf": "CBF", "bc": "BC-MLP", "ddpm": "DDPM", "ddim": "D
           "pierflow": "PIER-Flow", "pierflow-action-only": "Action-only RF", "goal": "Go-to-goal",
           "mpc-single-start": "MPC (single start)", "cbf-half-margin": "CBF (margin d_safe/2)",
           "pierflow-fp32": "PIER-Flow (float32)", "pierflow-shielded": "PIER-Flow + filter",
-          "bc-shielded": "BC-MLP + filter", "ddim-shielded": "DDIM + filter", "ddpm-shielded": "DDPM + filter"}
+          "bc-shielded": "BC-MLP + filter", "ddim-shielded": "DDIM + filter", "ddpm-shielded": "DDPM + filter",
+          "pierflow-broad": "PIER-Flow (broad)", "bc-broad": "BC-MLP (broad)",
+          "pierflow-broad-shielded": "PIER-Flow (broad) + filter", "bc-broad-shielded": "BC-MLP (broad) + filter"}
 ORDER = ["mpc", "mpc-single-start", "cbf", "cbf-half-margin", "bc", "ddpm", "ddim", "pierflow",
-         "bc-shielded", "ddpm-shielded", "ddim-shielded", "pierflow-shielded"]
+         "bc-shielded", "ddpm-shielded", "ddim-shielded", "pierflow-shielded",
+         "bc-broad", "pierflow-broad", "bc-broad-shielded", "pierflow-broad-shielded"]
 COLORS = {"mpc": "tab:gray", "cbf": "tab:orange", "bc": "tab:purple", "ddpm": "tab:brown",
           "ddim": "tab:pink", "pierflow": "tab:blue", "pierflow-action-only": "tab:cyan",
           "goal": "tab:olive", "mpc-single-start": "0.55", "cbf-half-margin": "tab:red",
-          "pierflow-fp32": "tab:green"}
+          "pierflow-fp32": "tab:green", "pierflow-broad": "navy", "bc-broad": "indigo"}
 
 
 def label(name: str) -> str:

@@ -47,6 +47,19 @@ def write_ablations(doc, out, md=None, figure=None, log=print) -> None:
     _write_figure(viz_eval.figure_ablations, doc, figure, log)
 
 
+def write_generalisation(doc, out, md=None, figure=None, log=print) -> None:
+    """The generalisation JSON (compact: one letter per case and controller), its markdown and figure."""
+    from ..eval.generalisation import check
+    from ..io import atomic_write_json
+    from . import generalisation as viz_gen
+    atomic_write_json(out, check(doc), indent=None)
+    log(f"wrote the generalisation table to {out}")
+    _write_md(viz_gen.markdown(doc), md, log)
+    if figure:
+        viz_eval.save_figure(viz_gen.figure(doc), figure)
+        log(f"wrote the figure to {figure}")
+
+
 def write_deploy_table(result: dict, out, latency: str, seed: int, html=None, log=print) -> list[Path]:
     """``deploy.table.write_table`` (JSON, markdown, scene), then the latency CDF and the trajectories."""
     from ..deploy.table import write_table

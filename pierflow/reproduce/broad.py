@@ -1,0 +1,119 @@
+"""``reproduce --profile broad``: beyond the paper's family (chapter 08, "Beyond the family").
+
+collect-broad (the MPC expert, with its multi-start, on the ``broad-train`` range) ->
+dataset-info-broad -> train-pierflow-broad and train-bc-broad (the shipped recipe; each model
+selected by its closed loop on ``broad-val`` cases) -> pack-<model>-broad (the weights stored in
+``STORAGE``, the form that is shipped and evaluated) -> one row per controller and family
+(``bench-broad-<controller>`` on ``broad-eval``, ``bench-paper-<controller>`` on the paper's
+``eval`` cases): every Table II controller with the shipped weights, and the two broad models ->
+``generalisation``: the rows joined into ``generalisation.json`` with Wilson intervals and the
+failures broken down by obstacle count and goal distance (``pierflow.eval.generalisation``).
+
+``--ship`` copies the broad checkpoints and the table into ``data/`` with the manifest
+``data/results/reproduce_broad.json``.  The paper's ``full`` profile is untouched by any of it.
+"""
+from __future__ import annotations
+
+from . import stages
+from .steps import Step, run_step
+
+MODELS = ("pierflow", "bc")               # trained on the broad family, shipped as <kind>-broad
+BROAD_ROWS = ("pierflow-broad", "bc-broad", "pierflow-broad-shielded", "bc-broad-shielded")
+FAMILIES = {"broad": "broad-eval", "paper": "eval"}    # the generalisation table's columns
+STORAGE = "int8"                          # pierflow.policies.storage: per-row int8 weights (data/ budget)
+
+
+def settings(full: dict, table_rows) -> dict:
+    """The broad profile: the full profile's recipe on the broad family, every row on both families."""
+    keep = ("collect_seed", "epochs", "ddpm_epochs", "batch_size", "lr", "train_seed", "ddpm_lr", "select",
+            "closed_loop_every", "closed_loop_cases", "patience", "tau_zero_frac", "ema", "workers", "protocol")
+    return {"family": "broad", "rollouts": 2000, **{k: full[k] for k in keep},
+            "controllers": [*table_rows, *BROAD_ROWS], "families": list(FAMILIES), "episodes": 1000,
+            "eval_seed": 0, "storage": STORAGE}
+
+
+def trained(root, cfg, profile, data_rec, log) -> tuple[dict, dict]:
+    """The broad models, each trained then packed: ``({step: record}, {"<kind>-broad": (checkpoint, hash)})``."""
+    records, models = {}, {}
+    for kind in MODELS:
+        rec = stages.train(root, cfg, profile, kind, data_rec, log)
+        records[rec["step"]] = rec
+        packed = pack(root, cfg, kind, rec, log)
+        records[packed["step"]] = packed
+        models[f"{kind}-broad"] = (packed["outputs"]["checkpoint"], packed["hash"])
+    return records, models
+
+
+def pack(root, cfg, kind: str, train_rec: dict, log) -> dict:
+    """The trained weights stored in ``cfg["storage"]`` (``pierflow.policies.storage``): what ships."""
+    src = train_rec["outputs"]["checkpoint"]
+    step = Step(root, f"pack-{kind}-broad", {"model": train_rec["hash"], "dtype": cfg["storage"]})
+    out = step.dir / f"{kind}-broad"
+    step.command = f"python -m pierflow pack {src} --dtype {cfg['storage']} --out {out}"
+
+    def work(step):
+        from ..policies.networks import pack_checkpoint
+        info = pack_checkpoint(src, out, cfg["storage"])["storage"]
+        log(f"packed {kind}-broad ({cfg['storage']}): largest weight change {info['max_abs_weight_change']:.2e}")
+        return {"checkpoint": str(out), **stages._ckpt_files(out)}
+
+    return run_step(step, work, log)
+
+
+def untrained(root, cfg) -> bool:
+    """True while a broad model is not trained yet (so the dataset must be on disk)."""
+    data = stages.collect_step(root, cfg)
+    return any(not stages.train_step(root, cfg, k, data.hash, data.dir / "dataset.npz").done for k in MODELS)
+
+
+def shipped_model(name: str):
+    """``(checkpoint, sha)`` of the shipped weights a Table II controller drives (``None``: it learns nothing)."""
+    from ..config import CHECKPOINT_DIR
+    kind = stages.CHECKPOINT_OF.get(name)
+    return (str(CHECKPOINT_DIR / kind), stages.shipped_hash(kind)) if kind else None
+
+
+def rows(root, cfg, models: dict, log) -> dict:
+    """``{family: {controller: bench record}}``: every controller of the profile on each family."""
+    out = {}
+    for fam in cfg["families"]:
+        out[fam] = {}
+        for name in cfg["controllers"]:
+            model = models.get(stages.CHECKPOINT_OF.get(name)) or shipped_model(name)
+            out[fam][name] = stages.bench_row(root, cfg, name, model, log, family=FAMILIES[fam], tag=f"{fam}-")
+    return out
+
+
+def table(root, fam_rows: dict, log) -> dict:
+    """The generalisation table: the rows of each family joined (``pierflow.eval.generalisation``)."""
+    step = Step(root, "generalisation", {"rows": {f: {n: r["hash"] for n, r in rs.items()} for f, rs in fam_rows.items()}})
+    step.command = "bench.merge of each family's bench-<family>-* rows + generalisation.build"
+
+    def work(step):
+        from ..eval import bench
+        from ..eval.generalisation import build
+        from ..viz.outputs import write_generalisation
+        docs = {f: bench.merge([bench.load_results(r["outputs"]["results"]) for r in rs.values()])
+                for f, rs in fam_rows.items()}
+        paths = {"results": step.dir / "generalisation.json", "table": step.dir / "generalisation.md",
+                 "figure": step.dir / "generalisation.png"}
+        write_generalisation(build(docs), paths["results"], paths["table"], paths["figure"], log=log)
+        return {k: str(v) for k, v in paths.items()}
+
+    return run_step(step, work, log)
+
+
+def run(root, cfg, profile, log, only=None) -> dict:
+    """Every step of the profile (``only="train"``: up to the packed models); ``{step: record}``."""
+    records = {}
+    records["collect-broad"], _ = stages.collect(root, cfg, profile, log, need_files=untrained(root, cfg))
+    records["dataset-info-broad"] = stages.dataset_info(root, records["collect-broad"], log, suffix="-broad")
+    train_recs, models = trained(root, cfg, profile, records["collect-broad"], log)
+    records.update(train_recs)
+    if only == "train":
+        return records
+    fam_rows = rows(root, cfg, models, log)
+    for fam, rs in fam_rows.items():
+        records.update({f"bench-{fam}-{n}": r for n, r in rs.items()})
+    records["generalisation"] = table(root, fam_rows, log)
+    return records

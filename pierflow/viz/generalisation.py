@@ -1,0 +1,103 @@
+"""Drawing the generalisation table (``pierflow.eval.generalisation``): its markdown and figure."""
+from __future__ import annotations
+
+from .eval import COLORS, label, ordered
+
+BREAKDOWNS = {"by_obstacles": "obstacles", "by_distance": "goal distance (m)",
+              "by_bearing": "goal bearing (deg)"}
+KEY_ROWS = ("mpc", "bc", "pierflow", "bc-broad", "pierflow-broad")   # the rows the breakdowns show
+FAMILY_LABELS = {"broad": "broad family", "paper": "paper's family"}
+
+
+def _present(rows, ctrls) -> list[str]:
+    """The key rows a table holds, or all of its rows when it holds none of them."""
+    return [r for r in rows if r in ctrls] or ordered(ctrls)
+
+
+def _cell(c) -> list[str]:
+    lo, hi = c["success_ci95"]
+    return [f"{100 * c['success_rate']:.2f} [{100 * lo:.1f}, {100 * hi:.1f}]",
+            f"{c['collision']} ({100 * c['collision_rate']:.1f} %)", f"{c['timeout']} ({100 * c['timeout_rate']:.1f} %)"]
+
+
+def markdown_table(doc) -> str:
+    """Every controller on every family: success % [95 % CI], collisions and timeouts (counts)."""
+    fams = list(doc["families"])
+    names = ordered(doc["families"][fams[0]]["controllers"])
+    head = ["controller"] + [f"{FAMILY_LABELS.get(f, f)}: {k}" for f in fams for k in ("success % [95 % CI]",
+                                                                                       "collisions", "timeouts")]
+    counts = "; ".join(f"{FAMILY_LABELS.get(f, f)}: {doc['families'][f]['scenarios']['source']}" for f in fams)
+    lines = [f"Cases ({counts}).", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for n in names:
+        cells = [c for f in fams for c in _cell(doc["families"][f]["controllers"][n])]
+        lines.append(f"| {label(n)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def breakdown_markdown(doc, family: str = "broad", key: str = "by_obstacles", rows=KEY_ROWS) -> str:
+    """Success % per bin (obstacle count or goal distance) of the key rows on one family."""
+    ctrls = doc["families"][family]["controllers"]
+    rows = _present(rows, ctrls)
+    bins = list(ctrls[rows[0]][key])
+    what = BREAKDOWNS[key]
+    head = [f"{what} (cases)"] + [label(r) for r in rows]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for b in bins:
+        n = ctrls[rows[0]][key][b]["episodes"]
+        cells = []
+        for r in rows:
+            cell = ctrls[r][key][b]
+            cells.append(f"{100 * cell['success'] / cell['episodes']:.1f} ({cell['collision']} c, {cell['timeout']} t)")
+        lines.append(f"| {b} ({n}) | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def markdown(doc) -> str:
+    """The whole generalisation report: the table, then the broad family's two breakdowns."""
+    parts = ["## Every controller on each family", "", markdown_table(doc)]
+    if "broad" in doc["families"]:
+        for key, title in (("by_obstacles", "by obstacle count"), ("by_distance", "by goal distance"),
+                           ("by_bearing", "by the goal's bearing off the robot's heading")):
+            parts += ["", f"## The broad family {title}: success % (collisions c, timeouts t)", "",
+                      breakdown_markdown(doc, "broad", key)]
+    return "\n".join(parts)
+
+
+def plot_breakdown(doc, key: str = "by_obstacles", family: str = "broad", ax=None, rows=KEY_ROWS):
+    """Success rate per bin of the key rows on one family (one line each)."""
+    import matplotlib.pyplot as plt
+    ax = ax or plt.gca()
+    ctrls = doc["families"][family]["controllers"]
+    for r in _present(rows, ctrls):
+        bins = list(ctrls[r][key])
+        rate = [100 * ctrls[r][key][b]["success"] / ctrls[r][key][b]["episodes"] for b in bins]
+        ax.plot(bins, rate, marker="o", color=COLORS.get(r), label=label(r), lw=2 if r.endswith("broad") else 1.2,
+                ls="-" if r.endswith("broad") or r == "mpc" else "--")
+    ax.set_xlabel(BREAKDOWNS[key])
+    ax.set_ylabel(f"success on the {FAMILY_LABELS.get(family, family)} (%)")
+    ax.grid(alpha=0.3)
+    return ax
+
+
+def figure(doc):
+    """The broad family's success by obstacle count, goal distance and goal bearing, side by side."""
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    for ax, key in zip(axes, BREAKDOWNS):
+        plot_breakdown(doc, key, ax=ax)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def draw_controllers(scenario, results: dict, size: float = 3.8):
+    """One scenario under several controllers (``generalisation.run_controllers``): a panel each."""
+    import matplotlib.pyplot as plt
+
+    from .env import draw_episode
+    n = max(1, len(results))
+    fig, axes = plt.subplots(1, n, figsize=(n * size, size), squeeze=False)
+    for ax, (name, res) in zip(axes.flat, results.items()):
+        draw_episode(scenario, res, ax=ax, title=f"{label(name)}: {res.outcome} ({res.time_s:.2f} s)")
+    fig.tight_layout()
+    return fig
