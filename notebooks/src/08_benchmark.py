@@ -286,6 +286,29 @@ if gen_table is not None:
     viz_gen.figure(gen_table);
 
 # %% [markdown]
+# In the shipped table the expert is flat across the bins (94-96 % in every bearing bin), while the
+# PIER-Flow of the paper's family falls with the bearing: 77 % of the cases whose goal lies within 45
+# degrees of its heading, 22 % of those behind it (135-180 degrees), mostly by collisions.  Its
+# observation has the goal in the body frame, and in its training data that vector always pointed
+# straight ahead: it never learned what to do with a goal to the side.  More obstacles hurt too (72 %
+# with one, 27 % with six), partly for the same reason: it has to steer around more of them off its
+# one learned direction.  The filter turns most of those collisions into timeouts (the robot is
+# kept safe, not taken to its goal), but not all: some broad episodes still collide behind it.  The
+# next cell replays them and prints when each is hit and how fast the robot is moving then.  The
+# filter's settings (margin 0.05 m, alpha 8 /s) were chosen on the paper's family and left as they
+# were.  Trained on the broad family, the same recipe closes most of the gap: compare the rows
+# "(broad)" above.
+
+# %%
+if gen_table is not None:
+    hit = gen.failed_cases(gen_table, "broad", "pierflow-shielded", "collision")[:book.scale(20, 2)]
+    cases_h, res_h = bench.rerun([{"scenario": s} for s in hit], "pierflow-shielded")
+    for case, res in zip(cases_h, res_h):
+        step = np.diff(np.asarray(res.trajectory)[-2:, :2], axis=0)
+        print(f"{case.id}: {res.outcome} at {res.time_s:.2f} s, moving at {np.linalg.norm(step) / 0.05:.2f} m/s, "
+              f"{len(case.obstacles)} obstacles")
+
+# %% [markdown]
 # The paper-family PIER-Flow's collisions on broad cases, replayed alone, then the same cases under
 # the policy trained on the broad family.
 
@@ -314,8 +337,10 @@ my_case = {"version": 1, "scenarios": [{
     "obstacles": [{"x": -0.5 + 0.45 * i, "y": 1.5, "vx": 0.0, "vy": 0.0, "radius": 0.2} for i in range(4)]
                  + [{"x": -2.0, "y": 2.2, "vx": 0.6, "vy": 0.0, "radius": 0.25}],
     "max_time_s": 7.75}]}
-path = Path("results") / "my_scenario.json"
-path.parent.mkdir(exist_ok=True)
+from pierflow.config import RESULTS_DIR
+
+path = RESULTS_DIR / "my_scenario.json"          # results/ of the checkout (not committed)
+path.parent.mkdir(parents=True, exist_ok=True)
 path.write_text(json.dumps(my_case, indent=1))
 mine = scenarios.load(path)[0]
 runs = gen.run_controllers(mine, ["mpc", "pierflow", "pierflow-broad"])

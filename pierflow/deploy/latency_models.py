@@ -124,7 +124,8 @@ SHIFT_FRAC = {"pierflow": 0.8, "cbf": 0.8, "ddim": 0.9, "mpc": 0.5}
 # edge/desktop ratio of the same network family (PIER-Flow 5.34 / 1.29 for the one-pass
 # networks, DDIM 692.9 / 84.73 for the diffusion networks), tail as PIER-Flow's / DDIM's.
 EXTRAPOLATED = {"pierflow-action-only": ("pierflow", 1.0), "pierflow-fp32": ("pierflow", 1.0), "bc": ("pierflow", 0.54 / 1.29),
-                "ddpm": ("ddim", 1077.24 / 84.73)}
+                "ddpm": ("ddim", 1077.24 / 84.73),
+                "pierflow-broad": ("pierflow", 1.0), "bc-broad": ("pierflow", 0.54 / 1.29)}   # the same networks
 
 
 def edge_model(controller: str, scenario_name: str | None = None) -> ShiftedLogNormal:

@@ -103,10 +103,12 @@ class EnvError(PierflowError, ValueError):
 class NavigationEnv(gym.Env):
     """``pierflow/Navigation-v0``: one navigation case per episode (see the module docstring).
 
-    Keywords: ``family`` (``"train"``, ``"val"``, ``"eval"``: where ``reset(seed=i)`` draws case i),
+    Keywords: ``family`` (``"train"``, ``"val"``, ``"eval"``, or a broad range such as ``"broad-eval"``:
+    where ``reset(seed=i)`` draws case i),
     ``protocol`` (name or ``Protocol``, default ``paper``), ``chunk`` (``True``: the action is an
     ``H x 3`` chunk), ``execute_steps`` (commands of a chunk run per step, 1..H, default E),
-    ``n_obstacles`` (of the family's cases), and the reward terms ``progress``, ``success_bonus``,
+    ``n_obstacles`` (of the family's cases; default the family's own: 3, or 1-6 for broad), and the
+    reward terms ``progress``, ``success_bonus``,
     ``collision_penalty``, ``timeout_penalty``.  ``view()`` gives the controller ``View`` of the
     current instant, so any ``pierflow`` controller can drive the environment.
     """
@@ -114,7 +116,7 @@ class NavigationEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, family: str = "eval", protocol=None, chunk: bool = False,
-                 execute_steps: int | None = None, n_obstacles: int = 3, render_mode=None, **reward):
+                 execute_steps: int | None = None, n_obstacles: int | None = None, render_mode=None, **reward):
         if family not in scen.FAMILIES:
             raise EnvError(f"NavigationEnv: unknown family {family!r}; choose from {', '.join(scen.FAMILIES)}")
         self.family = family
@@ -130,9 +132,9 @@ class NavigationEnv(gym.Env):
             raise EnvError("NavigationEnv: execute_steps applies to chunk actions (chunk=True); "
                            f"a single command runs for exactly one step, got execute_steps={execute_steps}")
         self.execute_steps = int(execute_steps)
-        if not isinstance(n_obstacles, (int, np.integer)) or n_obstacles < 0:
+        if n_obstacles is not None and (not isinstance(n_obstacles, (int, np.integer)) or n_obstacles < 0):
             raise EnvError(f"NavigationEnv: n_obstacles must be a non-negative integer, got {n_obstacles!r}")
-        self.n_obstacles = int(n_obstacles)
+        self.n_obstacles = None if n_obstacles is None else int(n_obstacles)
         bad = sorted(set(reward) - set(REWARD))
         if bad:
             raise EnvError(f"NavigationEnv: unknown keyword(s) {bad}; reward terms are {', '.join(REWARD)}")

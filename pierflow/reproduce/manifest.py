@@ -9,6 +9,7 @@ files and lists those that no longer match (``tests/test_reproduce.py`` runs it)
 """
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 
@@ -54,9 +55,11 @@ def _rel(path) -> str:
 
 
 def _relative_command(command: str) -> str:
-    """A step's recorded command with this checkout's absolute paths made relative to it, so that it
-    runs as printed from the root of any clone."""
-    return command.replace(f"{REPO_DIR.resolve()}/", "")
+    """A step's recorded command with absolute paths made relative to the repository root (this
+    checkout's, or another's whose step folders were moved here), so that it runs as printed from
+    the root of any clone."""
+    command = command.replace(f"{REPO_DIR.resolve()}/", "")
+    return re.sub(r"(?<![\w.-])/\S*?/(results/reproduce/)", r"\1", command)
 
 
 def _verified(records: dict, shipped: dict = SHIPPED) -> None:

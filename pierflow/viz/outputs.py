@@ -145,12 +145,31 @@ def _machines(manifest) -> str:
     return ", ".join(f"{cpu} ({cores} cores)" for cpu, cores in sorted(seen))
 
 
+def _group(step: str) -> str:
+    """The line of the times table a step goes on: one per step, the benchmark rows one per family."""
+    for prefix in ("bench-broad-", "bench-paper-", "bench-"):
+        if step.startswith(prefix):
+            return prefix + "*"
+    return step
+
+
+def _rows(name: str, g: dict) -> str:
+    return f" ({g['n']} rows)" if name.endswith("*") else ""
+
+
 def times_table(manifest) -> str:
-    """The wall time of every step of a full run, from its manifest (``reproduce_full.json``)."""
-    steps = manifest["steps"]
-    lines = [f"`{manifest['command']}`, {len(steps)} steps, finished {steps[-1]['finished']} UTC on "
+    """The wall time of the steps of a run, from its manifest (``reproduce_<profile>.json``); the
+    one-row benchmark steps are summed into one line per family (the manifest has each)."""
+    steps, groups = manifest["steps"], {}
+    for s in steps:
+        g = groups.setdefault(_group(s["step"]), {"n": 0, "wall_s": 0.0, "finished": s["finished"]})
+        g["n"] += 1
+        g["wall_s"] += s["wall_s"]
+        g["finished"] = max(g["finished"], s["finished"])
+    lines = [f"`{manifest['command']}`, {len(steps)} steps, finished {max(s['finished'] for s in steps)} UTC on "
              f"{_machines(manifest)}:", "", "| step | wall time (s) | finished (UTC) |", "|---|---|---|"]
-    lines += [f"| {s['step']} | {s['wall_s']:.1f} | {s['finished']} |" for s in steps]
+    lines += [f"| {name}{_rows(name, g)} | {g['wall_s']:.1f} | {g['finished']} |"
+              for name, g in groups.items()]
     lines.append(f"| **total** | **{manifest['total_wall_s']:.0f} ({manifest['total_wall_h']:.2f} h)** | |")
     return "\n".join(lines) + "\n"
 
@@ -166,13 +185,36 @@ def files_table(manifest) -> str:
     return "\n".join(lines) + "\n"
 
 
+def generalisation_table(doc) -> str:
+    """The README's generalisation block: the key rows of ``generalisation.json`` on each family."""
+    from .eval import label
+    from .generalisation import FAMILY_LABELS
+    keys = ("mpc", "pierflow", "bc-broad", "pierflow-broad", "pierflow-broad-shielded")
+    fams = list(doc["families"])
+    first = doc["families"][fams[0]]
+    head = ["method"] + [FAMILY_LABELS.get(f, f) for f in fams]
+    lines = [f"{first['scenarios']['count']} cases of each family, protocol `{doc['protocol']['name']}`; each cell: "
+             "success % [95 % CI] / collisions / timeouts.", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for n in (k for k in keys if k in first["controllers"]):
+        cells = []
+        for f in fams:
+            c = doc["families"][f]["controllers"][n]
+            lo, hi = c["success_ci95"]
+            cells.append(f"{100 * c['success_rate']:.2f} [{100 * lo:.1f}, {100 * hi:.1f}] / {c['collision']} / {c['timeout']}")
+        lines.append(f"| {label(n)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def _blocks() -> dict:
     """name -> (the shipped file it is made from, the function that makes it)."""
     from ..config import DATA_DIR
     results = DATA_DIR / "results"
     return {"table2": (results / "benchmark.json", readme_table),
             "times": (results / "reproduce_full.json", times_table),
-            "files": (results / "reproduce_full.json", files_table)}
+            "files": (results / "reproduce_full.json", files_table),
+            "generalisation": (results / "generalisation.json", generalisation_table),
+            "broadtimes": (results / "reproduce_broad.json", times_table),
+            "broadfiles": (results / "reproduce_broad.json", files_table)}
 
 
 def markers(name: str) -> tuple[str, str]:
