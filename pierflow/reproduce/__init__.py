@@ -16,7 +16,9 @@ interrupted ones, and a changed setting rebuilds only what depends on it.  Nothi
 Profiles.  ``reference`` (the default of ``make reproduce``) evaluates the shipped checkpoints;
 ``quick`` is a small but real run of the same code, end to end in minutes (its models are barely
 trained: a demonstration, not a result); ``full`` is the paper's scale (2000 expert rollouts,
-2000 evaluation episodes).  ``--set key=value`` overrides one setting of a profile.
+2000 evaluation episodes); ``broad`` (``--family broad``, ``broad.py``) trains PIER-Flow and BC on
+the broad family and runs every controller on both families, with its own manifest
+``data/results/reproduce_broad.json``.  ``--set key=value`` overrides one setting of a profile.
 """
 from __future__ import annotations
 

@@ -78,9 +78,7 @@ def _verified(records: dict, shipped: dict = SHIPPED) -> None:
 
 def ship(records: dict, profile: str, settings: dict, data_dir: Path = DATA_DIR, log=print) -> Path:
     """Copy the shipped outputs of ``records`` into ``data_dir`` and write the manifest there."""
-    if profile not in SHIPPED_BY_PROFILE:
-        raise ReproduceError(f"--ship ships the profiles {', '.join(SHIPPED_BY_PROFILE)}, not {profile!r}")
-    shipped = SHIPPED_BY_PROFILE[profile]
+    shipped = SHIPPED_BY_PROFILE.get(profile, SHIPPED)      # quick: the full profile's files
     _verified(records, shipped)
     steps, total = [], 0.0
     for name, rec in records.items():
