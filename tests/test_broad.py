@@ -162,3 +162,14 @@ def test_the_broad_profile_runs_end_to_end_and_ships(tmp_path):
     assert (data / "results" / "generalisation.json").exists()
     assert manifest.check(out, repo=data.parent) == []  # noqa: SIM300
     assert math.isfinite(json.loads(out.read_text())["total_wall_s"])
+
+
+def test_the_paper_family_is_unchanged_by_the_broad_one():
+    """The 2000 evaluation cases still digest to what the shipped Table II was run on."""
+    from pierflow.config import DATA_DIR
+    from pierflow.eval import bench
+    shipped = DATA_DIR / "results" / "benchmark.json"
+    if not shipped.exists():
+        pytest.skip("no shipped Table II")
+    want = bench.load_results(shipped)["scenarios"]["digest"]
+    assert bench.evaluation_suite(2000, 0, "eval")[1]["digest"] == want
