@@ -173,3 +173,12 @@ def test_the_paper_family_is_unchanged_by_the_broad_one():
         pytest.skip("no shipped Table II")
     want = bench.load_results(shipped)["scenarios"]["digest"]
     assert bench.evaluation_suite(2000, 0, "eval")[1]["digest"] == want
+
+
+def test_the_shipped_broad_files_match_their_manifest():
+    from pierflow.reproduce import manifest
+    if not manifest.MANIFEST_BROAD.exists():
+        pytest.skip("no broad run shipped (data/results/reproduce_broad.json)")
+    assert manifest.check(manifest.MANIFEST_BROAD) == []
+    steps = {s["step"] for s in json.loads(manifest.MANIFEST_BROAD.read_text())["steps"]}
+    assert {"collect-broad", "train-pierflow-broad", "pack-bc-broad", "generalisation"} <= steps

@@ -242,7 +242,7 @@ def pack_checkpoint(src, dst, dtype: str = "int8") -> dict:
     state, worst = pack_state(model.state_dict(), dtype)
     extra = {k: v for k, v in cfg.items() if k not in ("format_version", "model", "weights", "sha256", "n_parameters")}
     extra["storage"] = {"dtype": dtype, "min_packed": MIN_PACKED, "max_abs_weight_change": worst,
-                        "from": {"weights": str(src), "sha256": read_checkpoint_config(src)["sha256"]}}
+                        "from": {"weights": str(src), "sha256": cfg["sha256"]}}
     save_state(dst, model, state, extra)
     return read_checkpoint_config(dst)
 

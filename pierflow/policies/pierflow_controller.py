@@ -220,9 +220,16 @@ def make_controller(checkpoint=None, M: int = M_DEFAULT, k: int = 1, E: int = E_
     default d_safe), ``backend`` (default ``"auto"``: ``DEFAULT_BACKEND`` when onnxruntime is
     installed, else torch; see the module docstring), ``name``.
     """
-    model, cfg = load_policy(checkpoint, "pierflow")
+    return _reference("pierflow", checkpoint, M=M, k=k, E=E, latent_seed=latent_seed, use_selector=use_selector, **kw)
+
+
+def _reference(kind: str, checkpoint, **kw) -> PierFlowController:
+    """The controller of checkpoint ``kind`` (or ``checkpoint``), named ``kind`` unless ``name`` is
+    given, on ``backend="auto"`` unless another is; its config kept as ``checkpoint_config``."""
+    model, cfg = load_policy(checkpoint, kind)
+    kw.setdefault("name", kind)
     kw.setdefault("backend", "auto")
-    ctrl = PierFlowController(model, M=M, k=k, E=E, latent_seed=latent_seed, use_selector=use_selector, **kw)
+    ctrl = PierFlowController(model, **kw)
     ctrl.checkpoint_config = cfg
     return ctrl
 
@@ -237,20 +244,11 @@ def make_fp32(checkpoint=None, **kw) -> PierFlowController:
 def make_broad(checkpoint=None, **kw) -> PierFlowController:
     """``load_controller("pierflow-broad")``: the same recipe trained on the ``broad`` family's
     expert data (``reproduce --profile broad``; chapter 08)."""
-    model, cfg = load_policy(checkpoint, "pierflow-broad")
-    kw.setdefault("name", "pierflow-broad")
-    kw.setdefault("backend", "auto")
-    ctrl = PierFlowController(model, **kw)
-    ctrl.checkpoint_config = cfg
-    return ctrl
+    return _reference("pierflow-broad", checkpoint, **kw)
 
 
 def make_action_only(checkpoint=None, M: int = M_DEFAULT, k: int = 1, E: int = E_DEFAULT, latent_seed: int = 0,
                      use_selector: bool = True, **kw) -> PierFlowController:
     """``load_controller("pierflow-action-only")``: the same network trained without L_state (Table IV)."""
-    model, cfg = load_policy(checkpoint, "pierflow-action-only")
-    kw.setdefault("name", "pierflow-action-only")
-    kw.setdefault("backend", "auto")
-    ctrl = PierFlowController(model, M=M, k=k, E=E, latent_seed=latent_seed, use_selector=use_selector, **kw)
-    ctrl.checkpoint_config = cfg
-    return ctrl
+    return _reference("pierflow-action-only", checkpoint, M=M, k=k, E=E, latent_seed=latent_seed,
+                      use_selector=use_selector, **kw)

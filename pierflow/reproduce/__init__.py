@@ -121,12 +121,6 @@ def _trained(root, cfg, profile, data_rec, log, only=None) -> tuple[dict, dict]:
     return records, models
 
 
-def _untrained(root, cfg) -> bool:
-    """True while some model of the run is not trained yet (so the dataset must be on disk)."""
-    data = stages.collect_step(root, cfg)
-    return any(not stages.train_step(root, cfg, k, data.hash, data.dir / "dataset.npz").done for k in MODELS)
-
-
 def _evaluated(root, cfg, models, rows, log) -> dict:
     """The ablations and the deployment (they drive the trained models, so they run next to the
     learned rows: the int8 kernels differ between CPUs), then the rows that learn nothing, the
@@ -167,26 +161,25 @@ def run(profile: str = DEFAULT_PROFILE, root=None, overrides: dict | None = None
             raise ReproduceError("--ship ships a run that trains its models: use --profile full")
         records = {"bench": _bench_shipped(root, cfg, log)}
         return _report(root, profile, cfg, records, time.perf_counter() - t_all, log)
-    if profile == "broad":
-        records = broad.run(root, cfg, profile, log, only)
-        out = _report(root, profile, cfg, records, time.perf_counter() - t_all, log)
-        if ship:
-            from .manifest import ship as do_ship
-            do_ship(records, profile, cfg, log=log)
-        return out
+    records = broad.run(root, cfg, profile, log, only) if profile == "broad" else _paper_run(root, cfg, profile, log, only)
+    out = _report(root, profile, cfg, records, time.perf_counter() - t_all, log)
+    if ship:
+        from .manifest import ship as do_ship
+        do_ship(records, profile, cfg, log=log)
+    return out
+
+
+def _paper_run(root, cfg, profile, log, only=None) -> dict:
+    """The steps of the paper's profiles (``quick``, ``full``): ``{step: record}``."""
     records: dict = {}
-    records["collect"], _ = stages.collect(root, cfg, profile, log, need_files=_untrained(root, cfg))
+    records["collect"], _ = stages.collect(root, cfg, profile, log, need_files=stages.untrained(root, cfg, MODELS))
     records["dataset-info"] = stages.dataset_info(root, records["collect"], log)
     trained, models = _trained(root, cfg, profile, records["collect"], log, only)
     records.update(trained)
     if only != "train":
         rows = {n[len("bench-"):]: r for n, r in trained.items() if n.startswith("bench-")}
         records.update(_evaluated(root, cfg, models, rows, log))
-    out = _report(root, profile, cfg, records, time.perf_counter() - t_all, log)
-    if ship:
-        from .manifest import ship as do_ship
-        do_ship(records, profile, cfg, log=log)
-    return out
+    return records
 
 
 DEMO_BANNER = ("**A demonstration of the pipeline, not a result**: profile `quick` trains on a few dozen "

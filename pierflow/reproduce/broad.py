@@ -60,12 +60,6 @@ def pack(root, cfg, kind: str, train_rec: dict, log) -> dict:
     return run_step(step, work, log)
 
 
-def untrained(root, cfg) -> bool:
-    """True while a broad model is not trained yet (so the dataset must be on disk)."""
-    data = stages.collect_step(root, cfg)
-    return any(not stages.train_step(root, cfg, k, data.hash, data.dir / "dataset.npz").done for k in MODELS)
-
-
 def shipped_model(name: str):
     """``(checkpoint, sha)`` of the shipped weights a Table II controller drives (``None``: it learns nothing)."""
     from ..config import CHECKPOINT_DIR
@@ -106,7 +100,7 @@ def table(root, fam_rows: dict, log) -> dict:
 def run(root, cfg, profile, log, only=None) -> dict:
     """Every step of the profile (``only="train"``: up to the packed models); ``{step: record}``."""
     records = {}
-    records["collect-broad"], _ = stages.collect(root, cfg, profile, log, need_files=untrained(root, cfg))
+    records["collect-broad"], _ = stages.collect(root, cfg, profile, log, need_files=stages.untrained(root, cfg, MODELS))
     records["dataset-info-broad"] = stages.dataset_info(root, records["collect-broad"], log, suffix="-broad")
     train_recs, models = trained(root, cfg, profile, records["collect-broad"], log)
     records.update(train_recs)

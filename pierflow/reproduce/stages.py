@@ -104,10 +104,17 @@ def dataset_info(root, data_rec: dict, log, suffix: str = "") -> dict:
     return run_step(step, work, log)
 
 
+def untrained(root, cfg, kinds) -> bool:
+    """True while one of ``kinds`` is not trained yet on the profile's data (so the dataset must be on disk)."""
+    data = collect_step(root, cfg)
+    return any(not train_step(root, cfg, k, data.hash, data.dir / "dataset.npz").done for k in kinds)
+
+
 def train_step(root, cfg, kind: str, data_hash: str, dataset) -> Step:
     """The step that trains ``kind`` with its recipe (``_recipe``)."""
     recipe, model_kwargs = _recipe(cfg, kind), _model_kwargs(cfg, kind)
-    fam = {} if _family(cfg) == "paper" else {"closed_loop_family": f"{_family(cfg)}-val"}
+    from ..env.scenarios import split
+    fam = {} if _family(cfg) == "paper" else {"closed_loop_family": split(_family(cfg), "val")}
     step = Step(root, f"train-{kind}{_suffix(cfg)}", {"kind": kind, "data": data_hash, **recipe, **model_kwargs, **fam})
     step.command = (f"python -m pierflow train --model {kind} --data {dataset} --out {step.dir / kind} "
                     f"--epochs {recipe['epochs']} --batch-size {recipe['batch_size']} --lr {recipe['lr']:g} "

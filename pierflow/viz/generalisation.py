@@ -7,6 +7,7 @@ BREAKDOWNS = {"by_obstacles": "obstacles", "by_distance": "goal distance (m)",
               "by_bearing": "goal bearing (deg)"}
 KEY_ROWS = ("mpc", "bc", "pierflow", "bc-broad", "pierflow-broad")   # the rows the breakdowns show
 FAMILY_LABELS = {"broad": "broad family", "paper": "paper's family"}
+SUMMARY_ROWS = ("mpc", "pierflow", "bc-broad", "pierflow-broad", "pierflow-broad-shielded")   # the README's
 
 
 def _present(rows, ctrls) -> list[str]:
@@ -14,10 +15,15 @@ def _present(rows, ctrls) -> list[str]:
     return [r for r in rows if r in ctrls] or ordered(ctrls)
 
 
-def _cell(c) -> list[str]:
+def _success(c) -> str:
+    """``success % [95 % CI]`` of one row."""
     lo, hi = c["success_ci95"]
-    return [f"{100 * c['success_rate']:.2f} [{100 * lo:.1f}, {100 * hi:.1f}]",
-            f"{c['collision']} ({100 * c['collision_rate']:.1f} %)", f"{c['timeout']} ({100 * c['timeout_rate']:.1f} %)"]
+    return f"{100 * c['success_rate']:.2f} [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def _cell(c) -> list[str]:
+    return [_success(c), f"{c['collision']} ({100 * c['collision_rate']:.1f} %)",
+            f"{c['timeout']} ({100 * c['timeout_rate']:.1f} %)"]
 
 
 def markdown_table(doc) -> str:
@@ -31,6 +37,20 @@ def markdown_table(doc) -> str:
     for n in names:
         cells = [c for f in fams for c in _cell(doc["families"][f]["controllers"][n])]
         lines.append(f"| {label(n)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def summary_table(doc, rows=SUMMARY_ROWS) -> str:
+    """The README's block: a few rows on each family, one cell each (success, collisions, timeouts)."""
+    fams = list(doc["families"])
+    first = doc["families"][fams[0]]
+    head = ["method"] + [FAMILY_LABELS.get(f, f) for f in fams]
+    lines = [f"{first['scenarios']['count']} cases of each family, protocol `{doc['protocol']['name']}`; each cell: "
+             "success % [95 % CI] / collisions / timeouts.", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for n in (r for r in rows if r in first["controllers"]):
+        cells = [doc["families"][f]["controllers"][n] for f in fams]
+        lines.append(f"| {label(n)} | " + " | ".join(f"{_success(c)} / {c['collision']} / {c['timeout']}" for c in cells)
+                     + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..io import atomic_write_text
 from . import eval as viz_eval
+from .generalisation import summary_table
 
 
 def _write_md(text: str, md, log) -> None:
@@ -55,9 +56,7 @@ def write_generalisation(doc, out, md=None, figure=None, log=print) -> None:
     atomic_write_json(out, check(doc), indent=None)
     log(f"wrote the generalisation table to {out}")
     _write_md(viz_gen.markdown(doc), md, log)
-    if figure:
-        viz_eval.save_figure(viz_gen.figure(doc), figure)
-        log(f"wrote the figure to {figure}")
+    _write_figure(viz_gen.figure, doc, figure, log)
 
 
 def write_deploy_table(result: dict, out, latency: str, seed: int, html=None, log=print) -> list[Path]:
@@ -185,26 +184,6 @@ def files_table(manifest) -> str:
     return "\n".join(lines) + "\n"
 
 
-def generalisation_table(doc) -> str:
-    """The README's generalisation block: the key rows of ``generalisation.json`` on each family."""
-    from .eval import label
-    from .generalisation import FAMILY_LABELS
-    keys = ("mpc", "pierflow", "bc-broad", "pierflow-broad", "pierflow-broad-shielded")
-    fams = list(doc["families"])
-    first = doc["families"][fams[0]]
-    head = ["method"] + [FAMILY_LABELS.get(f, f) for f in fams]
-    lines = [f"{first['scenarios']['count']} cases of each family, protocol `{doc['protocol']['name']}`; each cell: "
-             "success % [95 % CI] / collisions / timeouts.", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for n in (k for k in keys if k in first["controllers"]):
-        cells = []
-        for f in fams:
-            c = doc["families"][f]["controllers"][n]
-            lo, hi = c["success_ci95"]
-            cells.append(f"{100 * c['success_rate']:.2f} [{100 * lo:.1f}, {100 * hi:.1f}] / {c['collision']} / {c['timeout']}")
-        lines.append(f"| {label(n)} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
 def _blocks() -> dict:
     """name -> (the shipped file it is made from, the function that makes it)."""
     from ..config import DATA_DIR
@@ -212,7 +191,7 @@ def _blocks() -> dict:
     return {"table2": (results / "benchmark.json", readme_table),
             "times": (results / "reproduce_full.json", times_table),
             "files": (results / "reproduce_full.json", files_table),
-            "generalisation": (results / "generalisation.json", generalisation_table),
+            "generalisation": (results / "generalisation.json", summary_table),
             "broadtimes": (results / "reproduce_broad.json", times_table),
             "broadfiles": (results / "reproduce_broad.json", files_table)}
 
