@@ -17,6 +17,9 @@ Protocol
       fallbacks are counted in ``meta["rejected"]``), until ``rollouts`` episodes are kept:
       the kept set is always the first ``rollouts`` successes in attempt order, so the arrays
       are identical for any number of workers.
+    * With ``driver`` (``--driver CHECKPOINT``, DAgger: ``pierflow.expert.dagger``) a learned
+      policy drives and the expert only labels the states it reaches; every driven episode is
+      kept, whatever its outcome, unless a label came from a solver fallback.
 
 Resuming and atomic files
     Attempts run in chunks of ``CHUNK`` episodes; each finished chunk is written atomically to
@@ -45,6 +48,7 @@ from ..env import scenarios
 from ..env.sim import EpisodeHooks, run_episode
 from ..errors import PierflowError
 from . import dataset as dsmod
+from .dagger import Relabel, driver_meta, label_of, load_driver
 
 CHUNK = 10                 # attempts per part file
 P_PERTURB = 0.02           # probability of a perturbation attempt per control step
@@ -92,6 +96,7 @@ def run_expert_episode(scenario, controller, perturb_prob: float = P_PERTURB, pr
     ``samples`` holds ``obs (T, 24)``, ``actions (T, H, 3)``, ``state (T, 6)``.
     ``outcome`` is the simulator's (``success`` / ``collision`` / ``timeout``), or ``fallback``
     when the solver failed at some step (such labels are not optimal; the episode is dropped).
+    ``controller`` may be a ``dagger.Relabel``: its driver acts and the expert's chunk is the label.
     The loop is ``sim.run_episode``'s, with a perturbation before each plan and a recorder after.
     """
     rng = np.random.default_rng([_PERTURB_TAG, int(scenario.seed or 0)])
@@ -104,15 +109,17 @@ def run_expert_episode(scenario, controller, perturb_prob: float = P_PERTURB, pr
             sim.state[0] = new
 
     def record(sim, view, plan, ms):
-        rec["fallback"] |= bool(plan.info.get("fallback"))
-        rec["solve_ms"].append(plan.info.get("solve_ms", np.nan))
+        label = label_of(plan)
+        rec["fallback"] |= bool(label.info.get("fallback"))
+        rec["solve_ms"].append(label.info.get("solve_ms", np.nan))
         rec["obs"].append(view.obs)
-        rec["actions"].append(plan.chunk)
+        rec["actions"].append(label.chunk)
         rec["state"].append(sim.state[0].copy())
 
     res = run_episode(scenario, controller, execute_steps=1, protocol=protocol,
                       hooks=EpisodeHooks(before_plan=kick, after_plan=record))
-    outcome = "fallback" if rec["fallback"] and res.outcome == "success" else res.outcome
+    kept_anyway = isinstance(controller, Relabel)     # a driven episode is kept whatever its outcome
+    outcome = "fallback" if rec["fallback"] and (res.outcome == "success" or kept_anyway) else res.outcome
     samples = {"obs": np.asarray(rec["obs"], np.float32), "actions": np.asarray(rec["actions"], np.float32),
                "state": np.asarray(rec["state"], np.float32)}
     stats = {"steps": len(rec["obs"]), "kicks": rec["kicks"][0], "kicks_rejected": rec["kicks"][1],
@@ -127,11 +134,18 @@ def run_expert_episode(scenario, controller, perturb_prob: float = P_PERTURB, pr
 _WORKER = {}
 
 
-def _controller(solver: str):
-    if solver not in _WORKER:
+def _controller(solver: str, driver: str | None = None):
+    """The worker's expert (one per solver), wrapped in ``dagger.Relabel`` behind ``driver``'s policy."""
+    if (solver, driver) not in _WORKER:
         from .mpc import make_controller
-        _WORKER[solver] = make_controller(solver=solver)
-    return _WORKER[solver]
+        expert = make_controller(solver=solver)
+        _WORKER[solver, driver] = Relabel(load_driver(driver), expert) if driver else expert
+    return _WORKER[solver, driver]
+
+
+def keeps(outcome: str, driven: bool) -> bool:
+    """Whether an episode is kept: an expert's when it succeeded, a driven one unless a label fell back."""
+    return outcome != "fallback" if driven else outcome == "success"
 
 
 def _init_worker():
@@ -144,7 +158,7 @@ def _init_worker():
 
 def collect_chunk(job: dict) -> dict:
     """Run the attempts of one chunk; write its part file atomically; return its summary."""
-    ctl = _controller(job["solver"])
+    ctl = _controller(job["solver"], job.get("driver"))
     eps, outcomes, seeds, steps, solve_ms, kicks = [], [], [], [], 0.0, [0, 0]
     for a in range(job["a0"], job["a1"]):
         idx = scenario_index(job["seed"], tuple(job["shard"]), a)
@@ -156,7 +170,7 @@ def collect_chunk(job: dict) -> dict:
         solve_ms += st["solve_ms_sum"]
         kicks[0] += st["kicks"]
         kicks[1] += st["kicks_rejected"]
-        if outcome == "success":
+        if keeps(outcome, bool(job.get("driver"))):
             eps.append((samples, int(sc.seed)))
     T = [len(s["obs"]) for s, _ in eps]
     arrays = {
@@ -212,17 +226,26 @@ class Job:
     protocol: object
     parts: Path
     family: str = "train"
+    driver: str | None = None       # a learned policy's checkpoint: DAgger (``pierflow.expert.dagger``)
 
     def fingerprint(self) -> dict:
         return {"format": "pierflow-collect-parts", "version": 1, "seed": self.seed, "shard": list(self.shard),
                 "solver": self.solver, "perturb_prob": self.perturb_prob, "chunk": self.chunk,
                 "constants": _constants(), "expert": _expert_meta(self.solver),
-                "protocol": self.protocol.to_dict(), **_family_key(self.family)}
+                "protocol": self.protocol.to_dict(), **_family_key(self.family), **self.driver_key()}
+
+    def driver_key(self) -> dict:
+        """``{"driver": {kind, sha256}}`` for a driven collection; ``{}`` for the expert's own."""
+        if not self.driver:
+            return {}
+        meta = driver_meta(self.driver)
+        return {"driver": {"kind": meta["kind"], "sha256": meta["sha256"]}}
 
     def chunk_job(self, c: int) -> dict:
         return {"chunk": c, "a0": c * self.chunk, "a1": (c + 1) * self.chunk, "seed": self.seed,
                 "shard": list(self.shard), "solver": self.solver, "perturb_prob": self.perturb_prob,
-                "path": str(_part_path(self.parts, c)), "protocol": self.protocol.name, "family": self.family}
+                "path": str(_part_path(self.parts, c)), "protocol": self.protocol.name, "family": self.family,
+                "driver": self.driver}
 
 
 def _family_key(family: str) -> dict:
@@ -346,35 +369,37 @@ def _run_parallel(job: Job, book: _Book, workers: int) -> None:
 
 
 def _join(job: Job, n_chunks: int, target: int):
-    """The first ``target`` kept episodes of the chunk prefix, and the counts of their attempts."""
-    pieces, counts = [], {}
+    """The first ``target`` kept episodes of the chunk prefix, and the counts of their attempts
+    (``outcomes``: of the kept driven episodes too)."""
+    pieces, counts, outcomes = [], {}, {}
     tally = {"attempts": 0, "steps": 0, "solve_ms_sum": 0.0, "kicks": 0, "kicks_rejected": 0}
+    driven = bool(job.driver)
     need = target
     for c in range(n_chunks):
         part = dsmod.load(_part_path(job.parts, c))
         outs = part.meta["outcomes"]
         k_here = min(need, part.n_episodes)
         if k_here < part.n_episodes:    # attempts up to (and including) the last kept success
-            last = [i for i, o in enumerate(outs) if o == "success"][k_here - 1] if k_here else -1
+            last = [i for i, o in enumerate(outs) if keeps(o, driven)][k_here - 1] if k_here else -1
             outs = outs[:last + 1]
             part = _first_episodes(part, k_here)
         tally["attempts"] += len(outs)
         for o in outs:
-            if o != "success":
-                counts[o] = counts.get(o, 0) + 1
+            tally_of = outcomes if keeps(o, driven) else counts
+            tally_of[o] = tally_of.get(o, 0) + 1
         for key in ("steps", "solve_ms_sum", "kicks", "kicks_rejected"):
             tally[key] += part.meta.get(key, 0)
         pieces.append(part)
         need -= k_here
         if need == 0:
             break
-    return pieces, counts, tally
+    return pieces, counts, (dict(tally, outcomes=outcomes) if driven else tally)
 
 
 def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), solver: str = "fatrop",
             perturb_prob: float = P_PERTURB, chunk: int = CHUNK, progress: bool = True,
             keep_parts: bool = False, max_chunks: int | None = None, command: str | None = None,
-            protocol=None, family: str = "train"):
+            protocol=None, family: str = "train", driver=None):
     """Collect ``rollouts`` kept expert episodes into ``out`` (see the module docstring).
 
     Episodes run under ``protocol`` (default ``paper``): only those that reach the goal within
@@ -382,7 +407,9 @@ def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), s
     ``max_chunks`` stops after that many chunks have been *run in this call* (used to test
     resuming); the function then returns ``None`` and leaves the parts folder in place.
     Returns the written ``Dataset`` otherwise.  ``family`` picks the training range
-    (``training_range``: the paper's ``train``, or ``broad`` for ``broad-train``).
+    (``training_range``: the paper's ``train``, or ``broad`` for ``broad-train``).  ``driver``: a
+    PIER-Flow or BC checkpoint that drives while the expert labels (DAgger, ``pierflow.expert.dagger``);
+    ``rollouts`` then counts driven episodes, kept whatever their outcome.
     """
     from ..progress import bar as progress_bar
     _check_args(rollouts, workers, chunk, seed)
@@ -390,7 +417,9 @@ def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), s
     target = _shard_target(rollouts, shard)
     out = Path(out)
     job = Job(seed, shard, solver, perturb_prob, chunk, protocols.get(protocol),
-              out.with_name(out.name + ".parts"), training_range(family))
+              out.with_name(out.name + ".parts"), training_range(family), str(driver) if driver else None)
+    if driver:
+        load_driver(driver)                 # a checkpoint that cannot drive is refused before any work
     t0 = time.perf_counter()
     done = _open_parts(job)
     resumed = len(done)
@@ -406,7 +435,8 @@ def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), s
     if not book.reached():
         return None
     pieces, counts, tally = _join(job, book.prefix_kept()[1], target)
-    meta = {"kind": "expert", "family": job.family, **_family_version(job.family), "seed": seed, "shard": list(shard),
+    drive = {"driver": driver_meta(driver), "outcomes": tally.pop("outcomes")} if driver else {}
+    meta = {"kind": "dagger" if driver else "expert", **drive, "family": job.family, **_family_version(job.family), "seed": seed, "shard": list(shard),
             "rollouts_requested": rollouts, "kept": target, "attempts": tally["attempts"], "rejected": counts,
             "solver": solver, "expert": _expert_meta(solver), "perturb": {
                 "prob": perturb_prob, "sigma_pos": SIGMA_POS, "sigma_vel": SIGMA_VEL,
@@ -444,10 +474,16 @@ def _expert_meta(solver: str) -> dict:
 
 
 def merge(paths, out, command: str | None = None):
-    """Join shard files (in the order given) into one dataset; counts in ``meta`` are summed."""
+    """Join shard files (in the order given) into one dataset; counts in ``meta`` are summed.
+
+    An expert dataset and a driven one (DAgger) of the same family join the same way; ``meta["parts"]``
+    says what each part was."""
     if not paths:
         raise CollectError("merge: give at least one shard file")
     parts = [dsmod.load(p) for p in paths]
+    families = {p.meta.get("family", "train") for p in parts}
+    if len(families) > 1:
+        raise CollectError(f"merge: the datasets come from different families ({', '.join(sorted(families))})")
     counts, kept, att = {}, 0, 0
     for p in parts:
         for k, v in p.meta.get("rejected", {}).items():
@@ -456,6 +492,8 @@ def merge(paths, out, command: str | None = None):
         att += p.meta.get("attempts", p.n_episodes)
     meta = dict(parts[0].meta)
     meta.update({"kept": kept, "attempts": att, "rejected": counts, "merged_from": [str(p) for p in paths],
+                 "parts": [{"kind": p.meta.get("kind", "expert"), "episodes": p.n_episodes,
+                            **({"driver": p.meta["driver"]} if "driver" in p.meta else {})} for p in parts],
                  "shard": None, "command": command or "pierflow.expert.collect.merge"})
     full = dsmod.concatenate(parts, meta=meta)
     dsmod.save(out, full)
@@ -475,6 +513,7 @@ def add_cli(sub) -> None:
     p.add_argument("--solver", choices=("fatrop", "ipopt"), default="fatrop")
     p.add_argument("--perturb", type=float, default=P_PERTURB, help="perturbation probability per step")
     p.add_argument("--chunk", type=int, default=CHUNK, help="attempts per resumable part file")
+    p.add_argument("--driver", default=None, help="DAgger: this PIER-Flow or BC checkpoint drives, the expert labels")
     p.add_argument("--keep-parts", action="store_true", help="keep OUT.parts/ after joining")
     p.add_argument("--no-progress", action="store_true")
     protocols.add_argument(p)
@@ -491,7 +530,8 @@ def _cli_collect(args) -> int:
     t0 = time.perf_counter()
     ds = collect(args.rollouts, args.out, workers=args.workers, seed=args.seed, shard=parse_shard(args.shard),
                  solver=args.solver, perturb_prob=args.perturb, chunk=args.chunk, progress=not args.no_progress,
-                 keep_parts=args.keep_parts, command=cmd, protocol=args.protocol, family=args.family)
+                 keep_parts=args.keep_parts, command=cmd, protocol=args.protocol, family=args.family,
+                 driver=args.driver)
     print(f"wrote {args.out}: {ds.summary()}; {ds.meta['attempts']} attempts in "
           f"{time.perf_counter() - t0:.1f} s with {args.workers} worker(s)")
     return 0

@@ -9,6 +9,12 @@ selected by its closed loop on ``broad-val`` cases) -> pack-<model>-broad (the w
 ``generalisation``: the rows joined into ``generalisation.json`` with Wilson intervals and the
 failures broken down by obstacle count and goal distance (``pierflow.eval.generalisation``).
 
+With ``--set dagger=N`` (one round of DAgger, ``pierflow.expert.dagger``) the PIER-Flow trained on
+the expert's episodes becomes the driver (``driver-train-pierflow-broad``, ``driver-pack-pierflow-broad``),
+``dagger-broad`` runs it on N broad-train episodes of another block (``dagger_seed``) with the
+expert labelling every state it reaches, ``aggregate-broad`` joins the two datasets, and both models
+are trained on the union (``train-<model>-broad-dagger``, ``pack-<model>-broad-dagger``).
+
 ``--ship`` copies the broad checkpoints and the table into ``data/`` with the manifest
 ``data/results/reproduce_broad.json``.  The paper's ``full`` profile is untouched by any of it.
 """
@@ -21,6 +27,7 @@ MODELS = ("pierflow", "bc")               # trained on the broad family, shipped
 BROAD_ROWS = ("pierflow-broad", "bc-broad", "pierflow-broad-shielded", "bc-broad-shielded")
 FAMILIES = {"broad": "broad-eval", "paper": "eval"}    # the generalisation table's columns
 STORAGE = "int8"                          # pierflow.policies.storage: per-row int8 weights (data/ budget)
+DAGGER_TAG = "-dagger"                    # the step names of the models trained on the aggregate
 
 
 def settings(full: dict, table_rows) -> dict:
@@ -29,25 +36,26 @@ def settings(full: dict, table_rows) -> dict:
             "closed_loop_every", "closed_loop_cases", "patience", "tau_zero_frac", "ema", "workers", "protocol")
     return {"family": "broad", "rollouts": 2000, **{k: full[k] for k in keep},
             "controllers": [*table_rows, *BROAD_ROWS], "families": list(FAMILIES), "episodes": 1000,
-            "eval_seed": 0, "storage": STORAGE}
+            "eval_seed": 0, "storage": STORAGE, "dagger": 0, "dagger_seed": 1}
 
 
-def trained(root, cfg, profile, data_rec, log) -> tuple[dict, dict]:
-    """The broad models, each trained then packed: ``({step: record}, {"<kind>-broad": (checkpoint, hash)})``."""
+def trained(root, cfg, profile, data_rec, log, tag: str = "") -> tuple[dict, dict]:
+    """The broad models, each trained then packed: ``({role: record}, {"<kind>-broad": (checkpoint, hash)})``;
+    the roles ``train-<kind>-broad`` and ``pack-<kind>-broad`` are what ``--ship`` copies."""
     records, models = {}, {}
     for kind in MODELS:
-        rec = stages.train(root, cfg, profile, kind, data_rec, log)
-        records[rec["step"]] = rec
-        packed = pack(root, cfg, kind, rec, log)
-        records[packed["step"]] = packed
+        rec = stages.train(root, cfg, profile, kind, data_rec, log, tag)
+        records[f"train-{kind}-broad"] = rec
+        packed = pack(root, cfg, kind, rec, log, tag)
+        records[f"pack-{kind}-broad"] = packed
         models[f"{kind}-broad"] = (packed["outputs"]["checkpoint"], packed["hash"])
     return records, models
 
 
-def pack(root, cfg, kind: str, train_rec: dict, log) -> dict:
+def pack(root, cfg, kind: str, train_rec: dict, log, tag: str = "") -> dict:
     """The trained weights stored in ``cfg["storage"]`` (``pierflow.policies.storage``): what ships."""
     src = train_rec["outputs"]["checkpoint"]
-    step = Step(root, f"pack-{kind}-broad", {"model": train_rec["hash"], "dtype": cfg["storage"]})
+    step = Step(root, f"pack-{kind}-broad{tag}", {"model": train_rec["hash"], "dtype": cfg["storage"]})
     out = step.dir / f"{kind}-broad"
     step.command = f"python -m pierflow pack {src} --dtype {cfg['storage']} --out {out}"
 
@@ -58,6 +66,55 @@ def pack(root, cfg, kind: str, train_rec: dict, log) -> dict:
         return {"checkpoint": str(out), **stages._ckpt_files(out)}
 
     return run_step(step, work, log)
+
+
+def dagger(root, cfg, profile, expert_rec, log) -> tuple[dict, dict]:
+    """One round of DAgger: ``({role: record}, the aggregate's record)``.  Round 0 is the PIER-Flow of
+    the expert's episodes, packed as shipped; it drives, the expert labels (``relabelled``)."""
+    rec = stages.train(root, cfg, profile, "pierflow", expert_rec, log)
+    records = {"driver-train-pierflow-broad": rec, "driver-pack-pierflow-broad": pack(root, cfg, "pierflow", rec, log)}
+    records["dagger-broad"] = relabelled(root, cfg, profile, records["driver-pack-pierflow-broad"], log)
+    records["aggregate-broad"] = aggregate(root, expert_rec, records["dagger-broad"], log)
+    return records, records["aggregate-broad"]
+
+
+def relabelled(root, cfg, profile, driver_rec, log) -> dict:
+    """``dagger-broad``: the driver's own episodes on broad-train block ``dagger_seed``, every state
+    labelled by the expert (``collect --driver``), without the collector's perturbations."""
+    ck = driver_rec["outputs"]["checkpoint"]
+    conf = {"driver": driver_rec["hash"], "rollouts": cfg["dagger"], "seed": cfg["dagger_seed"], "solver": "fatrop",
+            "perturb": 0.0, "protocol": cfg["protocol"], "family": cfg["family"]}
+    step = Step(root, "dagger-broad", conf)
+    out = step.dir / "dataset.npz"
+    step.command = (f"python -m pierflow collect --driver {ck} --rollouts {cfg['dagger']} --workers {cfg['workers']} "
+                    f"--seed {cfg['dagger_seed']} --perturb 0 --protocol {cfg['protocol']} --family {cfg['family']} "
+                    f"--out {out}")
+
+    def work(step):
+        from ..expert.collect import collect
+        ds = collect(cfg["dagger"], out, workers=cfg["workers"], seed=cfg["dagger_seed"], perturb_prob=0.0,
+                     command=f"pierflow reproduce --profile {profile}", protocol=cfg["protocol"],
+                     family=cfg["family"], driver=ck, progress=False)
+        log(f"dagger: {ds.summary()}; the driver's outcomes {ds.meta['outcomes']}")
+        return {"dataset": str(out), "samples": len(ds), "episodes": ds.n_episodes, "outcomes": ds.meta["outcomes"]}
+
+    return run_step(step, work, log, need_files=True)
+
+
+def aggregate(root, expert_rec, dagger_rec, log) -> dict:
+    """``aggregate-broad``: the expert's episodes and the relabelled ones in one dataset (``merge``)."""
+    parts = [expert_rec["outputs"]["dataset"], dagger_rec["outputs"]["dataset"]]
+    step = Step(root, "aggregate-broad", {"expert": expert_rec["hash"], "dagger": dagger_rec["hash"]})
+    out = step.dir / "dataset.npz"
+    step.command = f"python -m pierflow merge {' '.join(parts)} --out {out}"
+
+    def work(step):
+        from ..expert.collect import merge
+        ds = merge(parts, out, command=step.command)
+        log(f"aggregate: {ds.summary()}")
+        return {"dataset": str(out), "samples": len(ds), "episodes": ds.n_episodes}
+
+    return run_step(step, work, log, need_files=True)
 
 
 def shipped_model(name: str):
@@ -99,10 +156,16 @@ def table(root, fam_rows: dict, log) -> dict:
 
 def run(root, cfg, profile, log, only=None) -> dict:
     """Every step of the profile (``only="train"``: up to the packed models); ``{step: record}``."""
-    records = {}
-    records["collect-broad"], _ = stages.collect(root, cfg, profile, log, need_files=stages.untrained(root, cfg, MODELS))
+    records, data_rec, tag = {}, None, ""
+    need = bool(cfg["dagger"]) or stages.untrained(root, cfg, MODELS)
+    records["collect-broad"], _ = stages.collect(root, cfg, profile, log, need_files=need)
     records["dataset-info-broad"] = stages.dataset_info(root, records["collect-broad"], log, suffix="-broad")
-    train_recs, models = trained(root, cfg, profile, records["collect-broad"], log)
+    data_rec = records["collect-broad"]
+    if cfg["dagger"]:
+        round_recs, data_rec = dagger(root, cfg, profile, data_rec, log)
+        records.update(round_recs)
+        tag = DAGGER_TAG
+    train_recs, models = trained(root, cfg, profile, data_rec, log, tag)
     records.update(train_recs)
     if only == "train":
         return records

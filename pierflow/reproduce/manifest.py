@@ -59,7 +59,7 @@ def _relative_command(command: str) -> str:
     checkout's, or another's whose step folders were moved here), so that it runs as printed from
     the root of any clone."""
     command = command.replace(f"{REPO_DIR.resolve()}/", "")
-    return re.sub(r"(?<![\w.-])/\S*?/(results/reproduce/)", r"\1", command)
+    return re.sub(r"(?<![\w.-])/\S*?/(results/reproduce/|data/checkpoints/|data/results/)", r"\1", command)
 
 
 def _verified(records: dict, shipped: dict = SHIPPED) -> None:

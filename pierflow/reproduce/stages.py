@@ -110,12 +110,12 @@ def untrained(root, cfg, kinds) -> bool:
     return any(not train_step(root, cfg, k, data.hash, data.dir / "dataset.npz").done for k in kinds)
 
 
-def train_step(root, cfg, kind: str, data_hash: str, dataset) -> Step:
-    """The step that trains ``kind`` with its recipe (``_recipe``)."""
+def train_step(root, cfg, kind: str, data_hash: str, dataset, tag: str = "") -> Step:
+    """The step that trains ``kind`` with its recipe (``_recipe``); ``tag`` ends its name (``-dagger``)."""
     recipe, model_kwargs = _recipe(cfg, kind), _model_kwargs(cfg, kind)
     from ..env.scenarios import split
     fam = {} if _family(cfg) == "paper" else {"closed_loop_family": split(_family(cfg), "val")}
-    step = Step(root, f"train-{kind}{_suffix(cfg)}", {"kind": kind, "data": data_hash, **recipe, **model_kwargs, **fam})
+    step = Step(root, f"train-{kind}{_suffix(cfg)}{tag}", {"kind": kind, "data": data_hash, **recipe, **model_kwargs, **fam})
     step.command = (f"python -m pierflow train --model {kind} --data {dataset} --out {step.dir / kind} "
                     f"--epochs {recipe['epochs']} --batch-size {recipe['batch_size']} --lr {recipe['lr']:g} "
                     f"--seed {recipe['seed']} --select {recipe['select']} --closed-loop-every {recipe['closed_loop_every']} "
@@ -141,10 +141,10 @@ def _model_kwargs(cfg, kind: str) -> dict:
     return {"tau_zero_frac": cfg["tau_zero_frac"]} if kind.startswith("pierflow") else {}
 
 
-def train(root, cfg, profile, kind: str, data_rec: dict, log) -> dict:
+def train(root, cfg, profile, kind: str, data_rec: dict, log, tag: str = "") -> dict:
     """One trained model on the collected dataset (``train_step``)."""
     dataset = data_rec["outputs"]["dataset"]
-    step = train_step(root, cfg, kind, data_rec["hash"], dataset)
+    step = train_step(root, cfg, kind, data_rec["hash"], dataset, tag)
     out, recipe, model_kwargs = step.dir / kind, _recipe(cfg, kind), _model_kwargs(cfg, kind)
 
     def work(step):

@@ -1,0 +1,72 @@
+"""DAgger, one round: the learned policy drives, the MPC expert labels the states it reaches.
+
+Behaviour cloning only ever sees the expert's own states; a policy that drifts off them meets
+states nobody showed it, and its errors compound (the distribution shift of chapter 08, "Beyond
+the family").  DAgger (Ross, Gordon and Bagnell, 2011) closes the loop: run the policy, ask the
+expert what it would have done at every state the *policy* visited, and train on the union of the
+expert's episodes and these relabelled ones.
+
+``Relabel`` is the controller of such an episode.  It executes the driver's chunks exactly as the
+benchmark does (``execute_steps`` commands of each, then a new chunk), and at every control step it
+also asks the expert for a chunk from the state reached: that chunk is the label, carried in
+``plan.info["label"]``.  ``collect --driver CHECKPOINT`` runs it through the collector's episode
+loop (``collect.run_expert_episode``), so parts, resuming, workers and the dataset format are the
+collector's.  Every driven episode is kept, whatever its outcome, unless one of its labels came
+from a solver fallback (such a label is not the expert's optimum).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..env.controller import Controller, Plan
+from ..errors import PierflowError
+
+
+class DaggerError(PierflowError, ValueError):
+    """A driver checkpoint that cannot drive."""
+
+
+class Relabel(Controller):
+    """Execute ``driver``'s chunks, ``driver.execute_steps`` commands at a time; label every step with ``expert``."""
+
+    name = "dagger"
+    execute_steps = 1          # one command per call, so the expert labels every control step
+
+    def __init__(self, driver: Controller, expert: Controller):
+        self.driver, self.expert = driver, expert
+        self._chunk, self._k = None, 0
+
+    def reset(self, scenario=None) -> None:
+        self.driver.reset(scenario)
+        self.expert.reset(scenario)
+        self._chunk, self._k = None, 0
+
+    def plan(self, view) -> Plan:
+        label = self.expert.plan(view)
+        E = self.driver.execute_steps
+        if self._k % E == 0:
+            self._chunk = np.asarray(self.driver.plan(view).chunk)
+        u = self._chunk[self._k % E:]
+        self._k += 1
+        return Plan(chunk=u, t=float(view.t), info={"label": label})
+
+
+def label_of(plan: Plan) -> Plan:
+    """The expert's plan inside a step of a driven episode (``Relabel``), or ``plan`` itself."""
+    return plan.info.get("label", plan)
+
+
+def load_driver(checkpoint) -> Controller:
+    """The learned controller that drives: a PIER-Flow or BC checkpoint (prefix or ``.json``)."""
+    from ..registry import load_controller
+    kind = driver_meta(checkpoint)["kind"]
+    if kind not in ("pierflow", "bc"):
+        raise DaggerError(f"--driver {checkpoint}: a {kind} checkpoint cannot drive; give a PIER-Flow or BC checkpoint")
+    return load_controller(kind, checkpoint=str(checkpoint))
+
+
+def driver_meta(checkpoint) -> dict:
+    """What a driven collection records of its driver: the checkpoint, its kind and its SHA-256."""
+    from ..policies.networks import read_checkpoint_config
+    cfg = read_checkpoint_config(checkpoint)
+    return {"checkpoint": str(checkpoint), "kind": cfg["model"]["kind"], "sha256": cfg.get("sha256")}

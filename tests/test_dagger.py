@@ -1,0 +1,113 @@
+"""DAgger (pierflow.expert.dagger): the policy drives, the expert labels; collect --driver and the
+broad profile's DAgger round, on tiny settings (code paths, not results)."""
+import json
+
+import numpy as np
+import pytest
+
+from pierflow.env import scenarios
+from pierflow.env.controller import GoToGoal
+from pierflow.env.sim import EpisodeHooks, run_episode
+from pierflow.errors import PierflowError
+from pierflow.expert import dagger
+from pierflow.registry import load_controller
+
+
+def _driver():
+    return load_controller("pierflow-broad")
+
+
+def test_relabel_drives_as_the_benchmark_does_and_labels_every_step():
+    """The commands executed under Relabel are the driver's own (its chunks, E at a time), and each
+    step carries the labeller's plan from the state reached."""
+    sc = scenarios.sample(3, "broad-train")
+    alone = run_episode(sc, _driver())
+    labels = []
+    relabel = dagger.Relabel(_driver(), GoToGoal())
+    hooks = EpisodeHooks(after_plan=lambda sim, view, plan, ms: labels.append((view, dagger.label_of(plan))))
+    driven = run_episode(sc, relabel, hooks=hooks)
+    assert driven.outcome == alone.outcome
+    np.testing.assert_allclose(driven.commands, alone.commands)
+    assert len(labels) == len(driven.commands)
+    view, label = labels[len(labels) // 2]
+    np.testing.assert_allclose(label.chunk, GoToGoal().plan(view).chunk)
+
+
+def test_collect_with_a_driver_keeps_every_outcome(tmp_path):
+    """The paper-family PIER-Flow fails often on broad cases; its failed episodes are kept, labelled by the MPC."""
+    from pierflow.expert import dataset as dsmod
+    from pierflow.expert.collect import collect
+    from pierflow.expert.mpc import make_controller
+    from pierflow.config import CHECKPOINT_DIR
+    ck = str(CHECKPOINT_DIR / "pierflow")
+    ds = collect(4, tmp_path / "d.npz", seed=1, perturb_prob=0.0, family="broad", driver=ck, progress=False)
+    assert ds.n_episodes == 4 and ds.meta["kind"] == "dagger"
+    assert sum(ds.meta["outcomes"].values()) == 4
+    assert ds.meta["driver"]["sha256"] == json.load(open(ck + ".json"))["sha256"]
+    from pierflow.expert.collect import scenario_index
+    sc = scenarios.sample(scenario_index(1, (0, 1), 0), "broad-train")
+    assert int(ds.episode_seed[0]) == sc.seed
+    first = make_controller().plan(run_expert_view(sc))
+    np.testing.assert_allclose(ds.actions[0], first.chunk, atol=1e-4)
+    assert dsmod.load(tmp_path / "d.npz").meta["driver"]["kind"] == "pierflow"
+
+
+def run_expert_view(sc):
+    """The view at the first planning instant of ``sc``."""
+    from pierflow.env.sim import BatchSim
+    return BatchSim([sc]).view([0]).item(0)
+
+
+def test_a_driver_that_cannot_drive_is_refused(tmp_path):
+    from pierflow.config import CHECKPOINT_DIR
+    with pytest.raises(dagger.DaggerError, match="ddpm checkpoint cannot drive"):
+        dagger.load_driver(CHECKPOINT_DIR / "ddpm")
+    with pytest.raises(PierflowError, match="missing"):
+        dagger.load_driver(tmp_path / "nothing")
+
+
+def test_merge_refuses_datasets_of_two_families(tmp_path):
+    from pierflow.expert.collect import CollectError, collect, merge
+    a = tmp_path / "a.npz"
+    b = tmp_path / "b.npz"
+    collect(1, a, family="paper", progress=False)
+    collect(1, b, family="broad", progress=False)
+    with pytest.raises(CollectError, match="different families"):
+        merge([a, b], tmp_path / "m.npz")
+
+
+def test_the_broad_profile_with_a_dagger_round(tmp_path):
+    """collect -> the driver trained and packed -> dagger-broad -> aggregate-broad -> both models on
+    the union; what --ship would copy as pierflow-broad is the model trained on the union."""
+    from pierflow import reproduce
+    over = {"rollouts": 3, "dagger": 2, "epochs": 1, "select": "val", "closed_loop_every": 0,
+            "closed_loop_cases": 0, "patience": 0, "episodes": 2, "controllers": ["goal", "pierflow-broad"]}
+    records = reproduce.run("broad", root=tmp_path / "r", overrides=over, log=lambda *a: None)
+    assert {"driver-pack-pierflow-broad", "dagger-broad", "aggregate-broad"} <= set(records)
+    assert records["pack-pierflow-broad"]["step"] == "pack-pierflow-broad-dagger"
+    assert records["aggregate-broad"]["outputs"]["episodes"] == 5
+    assert records["train-bc-broad"]["config"]["data"] == records["aggregate-broad"]["hash"]
+    assert records["dagger-broad"]["config"]["driver"] == records["driver-pack-pierflow-broad"]["hash"]
+
+
+def test_the_default_broad_profile_keeps_the_shipped_step_hashes():
+    """``dagger = 0`` (the default) builds the steps the shipped broad manifest records."""
+    from pierflow import reproduce
+    from pierflow.reproduce import manifest, stages
+    if not manifest.MANIFEST_BROAD.exists():
+        pytest.skip("no broad run shipped")
+    shipped = {s["step"]: s["hash"] for s in json.loads(manifest.MANIFEST_BROAD.read_text())["steps"]}
+    cfg = reproduce._settings("broad", None)
+    data = stages.collect_step("r", cfg)
+    assert data.hash == shipped["collect-broad"]
+    assert stages.train_step("r", cfg, "pierflow", data.hash, "d").hash == shipped["train-pierflow-broad"]
+
+
+@pytest.mark.parametrize("name", ["reproduce_broad.json", "reproduce_full.json"])
+def test_shipped_manifest_commands_name_no_absolute_path(name):
+    from pierflow.config import DATA_DIR
+    path = DATA_DIR / "results" / name
+    if not path.exists():
+        pytest.skip(f"{name} not shipped")
+    bad = [s["step"] for s in json.loads(path.read_text())["steps"] if " /" in s["command"]]
+    assert bad == []
