@@ -35,10 +35,10 @@ def test_relabel_drives_as_the_benchmark_does_and_labels_every_step():
 
 def test_collect_with_a_driver_keeps_every_outcome(tmp_path):
     """The paper-family PIER-Flow fails often on broad cases; its failed episodes are kept, labelled by the MPC."""
+    from pierflow.config import CHECKPOINT_DIR
     from pierflow.expert import dataset as dsmod
     from pierflow.expert.collect import collect
     from pierflow.expert.mpc import make_controller
-    from pierflow.config import CHECKPOINT_DIR
     ck = str(CHECKPOINT_DIR / "pierflow")
     ds = collect(4, tmp_path / "d.npz", seed=1, perturb_prob=0.0, family="broad", driver=ck, progress=False)
     assert ds.n_episodes == 4 and ds.meta["kind"] == "dagger"
