@@ -323,6 +323,37 @@ if gen_table is not None:
         viz_bench.draw_failures(cases_b, "pierflow-broad", res_bb);
 
 # %% [markdown]
+# ### The expert's corrections: DAgger
+#
+# More expert episodes help (the record of trials, "More broad data"), but they show the policy only
+# the states the *expert* visits.  DAgger (Ross, Gordon and Bagnell, 2011) asks the expert about the
+# states the *policy* visits: the policy drives, and at every step the MPC plans from where the
+# policy has taken the robot; that plan is the label.  `dagger.Relabel` is such a driver: it executes
+# the policy's chunks exactly as the benchmark does and carries the expert's chunk beside them.  Here
+# the paper-family PIER-Flow drives a broad *training* case, and the curve is how far the expert's
+# command lies from the one the policy sent.
+
+# %%
+from pierflow.env.sim import run_episode
+from pierflow.expert import dagger
+from pierflow.expert.mpc import make_controller as make_mpc
+from pierflow.registry import load_controller
+
+paper_flow = load_controller("pierflow")
+case = next(sc for sc in scenarios.suite("broad-train", 40) if run_episode(sc, paper_flow).outcome == "collision")
+driven, labels = dagger.relabelled_episode(case, paper_flow, make_mpc())
+viz_gen.draw_corrections(case, driven, labels);
+
+# %% [markdown]
+# Those labels are training data that no expert episode contains: the moments just before a
+# collision, and what to do there.  `python -m pierflow collect --driver CHECKPOINT` collects them (every
+# driven episode is kept, whatever its outcome), `python -m pierflow merge` joins them to the expert's
+# episodes, and `reproduce --profile broad --set dagger=2000` runs one round end to end: the PIER-Flow
+# of the 2000 expert episodes drives 2000 more, and both policies are trained again on the union.
+# Its rule and outcome are in the record of trials ("The expert's corrections on the policy's own
+# states: DAgger").
+
+# %% [markdown]
 # ### Your own scenario
 #
 # A scenario is a small JSON file (DESIGN.md's format, `scenarios.load` checks every field and names the
@@ -355,11 +386,13 @@ viz_gen.draw_controllers(mine, runs);
 # 2. Make a harder family: edit a copy of `scenarios.sample` to use five obstacles, write 200 cases
 #    with `scenarios.save`, and benchmark them with `python -m pierflow bench --scenarios FILE`.
 #    Which controller degrades most?  Then run `pierflow-broad` on the same file.
-# 6. Draw the broad family's failures of BC-MLP (broad) by obstacle count.  Which of the observation's
+# 3. Draw the broad family's failures of BC-MLP (broad) by obstacle count.  Which of the observation's
 #    choices (the $K = 3$ threats, the dummy distance of an absent obstacle) would you change first?
-# 3. The latency column is single-query.  Time `controller.plan_batch` on 2000 views at once and
+# 4. Run a second DAgger round: let the PIER-Flow of `--set dagger=2000` drive (`collect --driver`),
+#    merge, train, and compare on `broad-val`.  Does the second round still lower the collisions?
+# 5. The latency column is single-query.  Time `controller.plan_batch` on 2000 views at once and
 #    compute the *throughput* per decision.  Why is that not the number a robot cares about?
-# 4. Replay a CBF timeout and plot its speed over time.  Where does it freeze, and which constraint is
+# 6. Replay a CBF timeout and plot its speed over time.  Where does it freeze, and which constraint is
 #    active?
-# 5. Change `--threads` of `python -m pierflow latency` from 1 to 2 for PIER-Flow and DDPM.  Which one
+# 7. Change `--threads` of `python -m pierflow latency` from 1 to 2 for PIER-Flow and DDPM.  Which one
 #    gains, and why?

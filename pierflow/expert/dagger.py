@@ -70,3 +70,13 @@ def driver_meta(checkpoint) -> dict:
     from ..policies.networks import read_checkpoint_config
     cfg = read_checkpoint_config(checkpoint)
     return {"checkpoint": str(checkpoint), "kind": cfg["model"]["kind"], "sha256": cfg.get("sha256")}
+
+
+def relabelled_episode(scenario, driver: Controller, expert: Controller, protocol=None):
+    """One driven episode and its labels: ``(result, labels (T, 3))``, where ``labels[t]`` is the
+    first command of the expert's chunk at step ``t`` and ``result.commands[t]`` the driver's (chapter 08)."""
+    from ..env.sim import EpisodeHooks, run_episode
+    labels = []
+    hooks = EpisodeHooks(after_plan=lambda sim, view, plan, ms: labels.append(label_of(plan).chunk[0]))
+    result = run_episode(scenario, Relabel(driver, expert), protocol=protocol, hooks=hooks)
+    return result, np.asarray(labels)

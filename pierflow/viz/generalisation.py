@@ -121,3 +121,24 @@ def draw_controllers(scenario, results: dict, size: float = 3.8):
         draw_episode(scenario, res, ax=ax, title=f"{label(name)}: {res.outcome} ({res.time_s:.2f} s)")
     fig.tight_layout()
     return fig
+
+
+def draw_corrections(scenario, result, labels, name: str = "pierflow", size: float = 3.8):
+    """A driven episode (``dagger.relabelled_episode``): its path, and how far the expert's command
+    (the DAgger label) lies from the one the policy executed, step by step."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from ..config import DT
+    from .env import draw_episode
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(2.4 * size, size), gridspec_kw={"width_ratios": [1, 1.4]})
+    draw_episode(scenario, result, ax=ax0, title=f"{label(name)} drives: {result.outcome} ({result.time_s:.2f} s)")
+    cmds = np.asarray(result.commands)[:len(labels)]
+    gap = np.linalg.norm(cmds[:, :2] - labels[:len(cmds), :2], axis=1)
+    t = DT * np.arange(1, len(gap) + 1)
+    ax1.plot(t, gap, color="tab:red")
+    ax1.set(xlabel="time [s]", ylabel="|u_policy - u_expert| [m/s]",
+            title="what the expert would have done instead (the label)")
+    ax1.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
