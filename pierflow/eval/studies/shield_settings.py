@@ -113,7 +113,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", default="pierflow", help="the controller to filter")
     p.add_argument("--episodes", type=int, default=quick_or(4000, 8))
     p.add_argument("--seed", type=int, default=500, help="first index of the family")
-    p.add_argument("--family", choices=["val", "eval"], default="val", help="val: the family settings are chosen on")
+    p.add_argument("--family", choices=["val", "eval", "broad-val", "broad-eval"], default="val",
+                   help="val (broad-val for the broad policies): the family settings are chosen on")
     p.add_argument("--checkpoint", default=None, help="the controller's weights (default: the shipped ones)")
     p.add_argument("--margins", default=",".join(f"{m:g}" for m in MARGINS), help="comma-separated, metres")
     p.add_argument("--alphas", default=",".join(f"{a:g}" for a in ALPHAS), help="comma-separated, 1/s")
