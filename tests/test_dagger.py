@@ -111,3 +111,37 @@ def test_shipped_manifest_commands_name_no_absolute_path(name):
         pytest.skip(f"{name} not shipped")
     bad = [s["step"] for s in json.loads(path.read_text())["steps"] if " /" in s["command"]]
     assert bad == []
+
+
+def test_restore_seeds_the_shipped_steps_a_run_then_reuses(tmp_path):
+    """``reproduce --restore``: the shipped round-0 PIER-Flow comes back as its step folder, under the
+    hash the profile computes, and its weights drive; a step the manifest lacks, or a shipped file
+    that changed, is refused."""
+    import shutil
+
+    from pierflow import reproduce
+    from pierflow.config import DATA_DIR
+    from pierflow.reproduce import ReproduceError, manifest, stages
+    from pierflow.reproduce.steps import Step
+    if not manifest.MANIFEST_BROAD.exists():
+        pytest.skip("no broad run shipped")
+    root = tmp_path / "r"
+    manifest.restore(root, ["train-pierflow-broad", "pack-pierflow-broad"], "broad", log=lambda *a: None)
+    cfg = reproduce._settings("broad", None)
+    data = stages.collect_step(root, cfg)
+    train = stages.train_step(root, cfg, "pierflow", data.hash, "d")
+    pack = Step(root, "pack-pierflow-broad", {"model": train.hash, "dtype": cfg["storage"]})
+    assert train.done and pack.done
+    load_controller("pierflow-broad", checkpoint=pack.record()["outputs"]["checkpoint"])
+    with pytest.raises(ReproduceError, match="not a step"):
+        manifest.restore(root, ["nothing"], "broad")
+    data_copy = tmp_path / "data"
+    (data_copy / "results").mkdir(parents=True)
+    shutil.copy(manifest.MANIFEST_BROAD, data_copy / "results")
+    (data_copy / "checkpoints").mkdir()
+    for suffix in (".json", ".safetensors"):
+        shutil.copy(DATA_DIR / "checkpoints" / f"pierflow-broad{suffix}", data_copy / "checkpoints")
+    with open(data_copy / "checkpoints" / "pierflow-broad.json", "a") as fh:
+        fh.write(" ")
+    with pytest.raises(ReproduceError, match="does not match"):
+        manifest.restore(tmp_path / "r2", ["pack-pierflow-broad"], "broad", data_dir=data_copy)

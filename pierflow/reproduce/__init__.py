@@ -19,6 +19,9 @@ trained: a demonstration, not a result); ``full`` is the paper's scale (2000 exp
 2000 evaluation episodes); ``broad`` (``--family broad``, ``broad.py``) trains PIER-Flow and BC on
 the broad family and runs every controller on both families, with its own manifest
 ``data/results/reproduce_broad.json``.  ``--set key=value`` overrides one setting of a profile.
+``--restore STEP`` seeds a step from the shipped manifest (its record and its shipped files,
+``manifest.restore``) so that a run reuses it: the DAgger round (``--set dagger=N``) starts from the
+shipped round-0 PIER-Flow that way instead of training it again.
 """
 from __future__ import annotations
 
@@ -267,6 +270,9 @@ def add_cli(sub) -> None:
     p.add_argument("--family", choices=["paper", "broad"], default=None,
                    help="the scenario family to train and evaluate on: broad is --profile broad")
     p.add_argument("--only", choices=["train"], default=None, help="train: stop after the training steps")
+    p.add_argument("--restore", action="append", metavar="STEP", default=[],
+                   help="reuse this step of the shipped manifest (its record and shipped files) instead of "
+                        "building it, e.g. --restore train-pierflow-broad --restore pack-pierflow-broad (repeatable)")
     p.add_argument("--ship", action="store_true",
                    help="copy the run's checkpoints and results into data/ and write the manifest "
                         "data/results/reproduce_<profile>.json (profiles full and broad)")
@@ -284,6 +290,10 @@ def _profile(profile: str, family: str | None) -> str:
 
 def _cli(args) -> int:
     t0 = time.perf_counter()
-    run(_profile(args.profile, args.family), root=args.root, overrides=_parse_set(args.set), only=args.only, ship=args.ship)
+    profile = _profile(args.profile, args.family)
+    if args.restore:
+        from .manifest import restore
+        restore(Path(args.root) if args.root else RESULTS_DIR / "reproduce", args.restore, profile)
+    run(profile, root=args.root, overrides=_parse_set(args.set), only=args.only, ship=args.ship)
     print(f"total wall time {time.perf_counter() - t0:.1f} s")
     return 0

@@ -117,3 +117,52 @@ def check(manifest=MANIFEST, repo: Path = REPO_DIR) -> list[str]:
                     bad.append(f"{f['shipped']} (step {step['step']})")
     return bad
 
+
+
+def restore(root, names, profile: str, data_dir: Path = DATA_DIR, log=print) -> list[str]:
+    """Seed the step folders ``names`` of ``profile``'s shipped manifest under ``root``: each gets the
+    record the manifest gives (its hash, command, machine, time) and its shipped files, copied back
+    and checked against their SHA-256, so a run reuses the shipped step instead of building it again.
+
+    A step whose outputs were not shipped (a float32 training whose packed weights are what ships)
+    is restored as a record only: later steps that need its files refuse it the usual way.
+    Returns the restored folders.
+    """
+    doc = read_json(Path(data_dir) / "results" / f"reproduce_{profile}.json", "reproduce manifest", ReproduceError)
+    steps = {s["step"]: s for s in doc["steps"]}
+    bad = [n for n in names if n not in steps]
+    if bad:
+        raise ReproduceError(f"--restore {', '.join(bad)}: not a step of the shipped {profile} manifest "
+                             f"({', '.join(steps)})")
+    done = []
+    for name in names:
+        s = steps[name]
+        built = {Path(f["built"]).parent.name for f in s["files"]}     # the step's own folder name
+        folder = Path(root) / (built.pop() if len(built) == 1 else f"{name}-{s['hash']}")
+        if (folder / "step.json").exists():
+            continue
+        done.append(str(_restore_step(s, folder, Path(data_dir))))
+        log(f"[{name}] restored from the shipped manifest into {folder} (built {s['finished']} on {s['machine']['cpu']})")
+    return done
+
+
+def _restore_step(s: dict, folder: Path, data_dir: Path) -> Path:
+    """One step of a manifest back in ``folder`` (``restore``)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    files, outputs = {}, {}
+    for f in s["files"]:
+        path = folder / Path(f["built"]).name
+        if "shipped" in f:
+            src = data_dir / Path(f["shipped"]).relative_to("data")
+            if not src.is_file() or file_sha256(src) != f["sha256"]:
+                raise ReproduceError(f"--restore {s['step']}: {f['shipped']} does not match the manifest")
+            _copy(src, path)
+        files[f["output"]] = {"path": str(path), "sha256": f["sha256"]}
+        outputs[f["output"]] = str(path)
+        if f["output"] == "weights":
+            outputs["checkpoint"] = str(path.with_name(path.name[:-len(".safetensors")]))
+    rec = {"step": s["step"], "hash": s["hash"], "config": {"restored_from": f"reproduce manifest, step {s['step']}"},
+           "command": s["command"], "outputs": outputs, "files": files, "wall_s": s["wall_s"],
+           "finished": s["finished"], "machine": s["machine"], "restored": True}
+    atomic_write_json(folder / "step.json", rec)
+    return folder
