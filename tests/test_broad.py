@@ -164,15 +164,37 @@ def test_the_broad_profile_runs_end_to_end_and_ships(tmp_path):
     assert math.isfinite(json.loads(out.read_text())["total_wall_s"])
 
 
+# the 2000 evaluation cases with every number rounded to 1e-9 (2026-12-21, AMD EPYC): the last bits of
+# a draw differ between CPUs (BLAS kernels), so the shipped Table II's full-precision digest is
+# compared only on the CPU that ran it
+PAPER_EVAL_ROUNDED = "68e070c6a29dc738"
+
+
+def _rounded(x):
+    if isinstance(x, float):
+        return round(x, 9)
+    if isinstance(x, dict):
+        return {k: _rounded(v) for k, v in x.items()}
+    return [_rounded(v) for v in x] if isinstance(x, list) else x
+
+
 def test_the_paper_family_is_unchanged_by_the_broad_one():
-    """The 2000 evaluation cases still digest to what the shipped Table II was run on."""
+    """The 2000 evaluation cases still draw what the shipped Table II was run on."""
+    import hashlib
+
     from pierflow.config import DATA_DIR
     from pierflow.eval import bench
+    from pierflow.eval.stats import machine_info
+    scen, source = bench.evaluation_suite(2000, 0, "eval")
+    h = hashlib.sha256()
+    for sc in scen:
+        h.update(json.dumps(_rounded(sc.to_dict()), sort_keys=True).encode())
+    assert h.hexdigest()[:16] == PAPER_EVAL_ROUNDED
     shipped = DATA_DIR / "results" / "benchmark.json"
-    if not shipped.exists():
-        pytest.skip("no shipped Table II")
-    want = bench.load_results(shipped)["scenarios"]["digest"]
-    assert bench.evaluation_suite(2000, 0, "eval")[1]["digest"] == want
+    if shipped.exists():
+        doc = bench.load_results(shipped)
+        if doc["machine"]["cpu"] == machine_info()["cpu"]:
+            assert source["digest"] == doc["scenarios"]["digest"]
 
 
 def test_the_shipped_broad_files_match_their_manifest():
