@@ -18,7 +18,7 @@ from .errors import PierflowError
 # modules that contribute sub-commands, in the order of the book
 CLI_MODULES = ["env.scenarios", "eval.calibrate", "expert.collect", "expert.dataset", "expert.episode_length", "policies.train", "policies.networks",
                "eval.latency",
-               "eval.bench", "eval.ablate", "deploy.command", "eval.export", "eval.studies", "reproduce",
+               "eval.bench", "eval.dagger", "eval.ablate", "deploy.command", "eval.export", "eval.studies", "reproduce",
                "viz.outputs"]
 
 

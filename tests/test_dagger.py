@@ -1,4 +1,4 @@
-"""DAgger (pierflow.expert.dagger): the policy drives, the expert labels; collect --driver and the
+"""DAgger (pierflow.eval.dagger): the policy drives, the expert labels; `python -m pierflow dagger` and the
 broad profile's DAgger round, on tiny settings (code paths, not results)."""
 import json
 
@@ -9,7 +9,7 @@ from pierflow.env import scenarios
 from pierflow.env.controller import GoToGoal
 from pierflow.env.sim import EpisodeHooks, run_episode
 from pierflow.errors import PierflowError
-from pierflow.expert import dagger
+from pierflow.eval import dagger
 from pierflow.registry import load_controller
 
 
@@ -37,10 +37,9 @@ def test_collect_with_a_driver_keeps_every_outcome(tmp_path):
     """The paper-family PIER-Flow fails often on broad cases; its failed episodes are kept, labelled by the MPC."""
     from pierflow.config import CHECKPOINT_DIR
     from pierflow.expert import dataset as dsmod
-    from pierflow.expert.collect import collect
     from pierflow.expert.mpc import make_controller
     ck = str(CHECKPOINT_DIR / "pierflow")
-    ds = collect(4, tmp_path / "d.npz", seed=1, perturb_prob=0.0, family="broad", driver=ck, progress=False)
+    ds = dagger.collect(4, tmp_path / "d.npz", ck, seed=1, family="broad", progress=False)
     assert ds.n_episodes == 4 and ds.meta["kind"] == "dagger"
     assert sum(ds.meta["outcomes"].values()) == 4
     assert ds.meta["driver"]["sha256"] == json.load(open(ck + ".json"))["sha256"]

@@ -335,7 +335,7 @@ if gen_table is not None:
 
 # %%
 from pierflow.env.sim import run_episode
-from pierflow.expert import dagger
+from pierflow.eval import dagger
 from pierflow.expert.mpc import make_controller as make_mpc
 from pierflow.registry import load_controller
 
@@ -346,7 +346,7 @@ viz_gen.draw_corrections(case, driven, labels);
 
 # %% [markdown]
 # Those labels are training data that no expert episode contains: the moments just before a
-# collision, and what to do there.  `python -m pierflow collect --driver CHECKPOINT` collects them (every
+# collision, and what to do there.  `python -m pierflow dagger --driver CHECKPOINT` collects them (every
 # driven episode is kept, whatever its outcome), `python -m pierflow merge` joins them to the expert's
 # episodes, and `reproduce --profile broad --set dagger=2000` runs one round end to end: the PIER-Flow
 # of the 2000 expert episodes drives 2000 more, and both policies are trained again on the union.
@@ -388,7 +388,7 @@ viz_gen.draw_controllers(mine, runs);
 #    Which controller degrades most?  Then run `pierflow-broad` on the same file.
 # 3. Draw the broad family's failures of BC-MLP (broad) by obstacle count.  Which of the observation's
 #    choices (the $K = 3$ threats, the dummy distance of an absent obstacle) would you change first?
-# 4. Run a second DAgger round: let the PIER-Flow of `--set dagger=2000` drive (`collect --driver`),
+# 4. Run a second DAgger round: let the PIER-Flow of `--set dagger=2000` drive (`python -m pierflow dagger`),
 #    merge, train, and compare on `broad-val`.  Does the second round still lower the collisions?
 # 5. The latency column is single-query.  Time `controller.plan_batch` on 2000 views at once and
 #    compute the *throughput* per decision.  Why is that not the number a robot cares about?

@@ -17,9 +17,9 @@ Protocol
       fallbacks are counted in ``meta["rejected"]``), until ``rollouts`` episodes are kept:
       the kept set is always the first ``rollouts`` successes in attempt order, so the arrays
       are identical for any number of workers.
-    * With ``driver`` (``--driver CHECKPOINT``, DAgger: ``pierflow.expert.dagger``) a learned
-      policy drives and the expert only labels the states it reaches; every driven episode is
-      kept, whatever its outcome, unless a label came from a solver fallback.
+    * With ``driver`` (a ``Driven``; DAgger, ``pierflow.eval.dagger`` and ``python -m pierflow
+      dagger``) a learned policy drives and the expert only labels the states it reaches; every
+      driven episode is kept, whatever its outcome, unless a label came from a solver fallback.
 
 Resuming and atomic files
     Attempts run in chunks of ``CHUNK`` episodes; each finished chunk is written atomically to
@@ -39,6 +39,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -48,7 +49,6 @@ from ..env import scenarios
 from ..env.sim import EpisodeHooks, run_episode
 from ..errors import PierflowError
 from . import dataset as dsmod
-from .dagger import Relabel, driver_meta, label_of, load_driver
 
 CHUNK = 10                 # attempts per part file
 P_PERTURB = 0.02           # probability of a perturbation attempt per control step
@@ -90,13 +90,14 @@ def perturb(state, obstacles, rng) -> tuple[np.ndarray, bool]:
     return new, True
 
 
-def run_expert_episode(scenario, controller, perturb_prob: float = P_PERTURB, protocol=None):
+def run_expert_episode(scenario, controller, perturb_prob: float = P_PERTURB, protocol=None, driven: bool = False):
     """Drive one episode with the expert; return ``(samples dict, outcome, stats dict)``.
 
     ``samples`` holds ``obs (T, 24)``, ``actions (T, H, 3)``, ``state (T, 6)``.
     ``outcome`` is the simulator's (``success`` / ``collision`` / ``timeout``), or ``fallback``
     when the solver failed at some step (such labels are not optimal; the episode is dropped).
-    ``controller`` may be a ``dagger.Relabel``: its driver acts and the expert's chunk is the label.
+    With ``driven`` the controller is a DAgger driver (``pierflow.eval.dagger.Relabel``): it acts, the
+    expert's plan in ``plan.info["label"]`` is the label, and the episode is kept whatever its outcome.
     The loop is ``sim.run_episode``'s, with a perturbation before each plan and a recorder after.
     """
     rng = np.random.default_rng([_PERTURB_TAG, int(scenario.seed or 0)])
@@ -109,7 +110,7 @@ def run_expert_episode(scenario, controller, perturb_prob: float = P_PERTURB, pr
             sim.state[0] = new
 
     def record(sim, view, plan, ms):
-        label = label_of(plan)
+        label = plan.info.get("label", plan)
         rec["fallback"] |= bool(label.info.get("fallback"))
         rec["solve_ms"].append(label.info.get("solve_ms", np.nan))
         rec["obs"].append(view.obs)
@@ -118,8 +119,7 @@ def run_expert_episode(scenario, controller, perturb_prob: float = P_PERTURB, pr
 
     res = run_episode(scenario, controller, execute_steps=1, protocol=protocol,
                       hooks=EpisodeHooks(before_plan=kick, after_plan=record))
-    kept_anyway = isinstance(controller, Relabel)     # a driven episode is kept whatever its outcome
-    outcome = "fallback" if rec["fallback"] and (res.outcome == "success" or kept_anyway) else res.outcome
+    outcome = "fallback" if rec["fallback"] and (res.outcome == "success" or driven) else res.outcome
     samples = {"obs": np.asarray(rec["obs"], np.float32), "actions": np.asarray(rec["actions"], np.float32),
                "state": np.asarray(rec["state"], np.float32)}
     stats = {"steps": len(rec["obs"]), "kicks": rec["kicks"][0], "kicks_rejected": rec["kicks"][1],
@@ -134,13 +134,24 @@ def run_expert_episode(scenario, controller, perturb_prob: float = P_PERTURB, pr
 _WORKER = {}
 
 
-def _controller(solver: str, driver: str | None = None):
-    """The worker's expert (one per solver), wrapped in ``dagger.Relabel`` behind ``driver``'s policy."""
-    if (solver, driver) not in _WORKER:
+@dataclass(frozen=True)
+class Driven:
+    """A driven collection (DAgger, ``pierflow.eval.dagger.driven``): ``make(expert)`` returns the
+    controller that drives while ``expert`` labels (picklable, so each worker builds its own);
+    ``meta`` (the driver's checkpoint, kind and SHA-256) is recorded and fingerprints the parts."""
+
+    make: Callable
+    meta: dict
+
+
+def _controller(solver: str, driver: Driven | None = None):
+    """The worker's expert (one per solver), or ``driver.make(expert)`` for a driven collection."""
+    key = (solver, driver.meta.get("sha256") if driver else None)
+    if key not in _WORKER:
         from .mpc import make_controller
         expert = make_controller(solver=solver)
-        _WORKER[solver, driver] = Relabel(load_driver(driver), expert) if driver else expert
-    return _WORKER[solver, driver]
+        _WORKER[key] = driver.make(expert) if driver else expert
+    return _WORKER[key]
 
 
 def keeps(outcome: str, driven: bool) -> bool:
@@ -163,7 +174,7 @@ def collect_chunk(job: dict) -> dict:
     for a in range(job["a0"], job["a1"]):
         idx = scenario_index(job["seed"], tuple(job["shard"]), a)
         sc = scenarios.sample(idx, job.get("family", "train"), protocol=job["protocol"])
-        samples, outcome, st = run_expert_episode(sc, ctl, job["perturb_prob"], job["protocol"])
+        samples, outcome, st = run_expert_episode(sc, ctl, job["perturb_prob"], job["protocol"], bool(job.get("driver")))
         outcomes.append(outcome)
         seeds.append(int(sc.seed))
         steps.append(st["steps"])
@@ -226,7 +237,7 @@ class Job:
     protocol: object
     parts: Path
     family: str = "train"
-    driver: str | None = None       # a learned policy's checkpoint: DAgger (``pierflow.expert.dagger``)
+    driver: Driven | None = None    # a learned policy drives: DAgger (``pierflow.eval.dagger``)
 
     def fingerprint(self) -> dict:
         return {"format": "pierflow-collect-parts", "version": 1, "seed": self.seed, "shard": list(self.shard),
@@ -238,8 +249,7 @@ class Job:
         """``{"driver": {kind, sha256}}`` for a driven collection; ``{}`` for the expert's own."""
         if not self.driver:
             return {}
-        meta = driver_meta(self.driver)
-        return {"driver": {"kind": meta["kind"], "sha256": meta["sha256"]}}
+        return {"driver": {"kind": self.driver.meta["kind"], "sha256": self.driver.meta["sha256"]}}
 
     def chunk_job(self, c: int) -> dict:
         return {"chunk": c, "a0": c * self.chunk, "a1": (c + 1) * self.chunk, "seed": self.seed,
@@ -399,7 +409,7 @@ def _join(job: Job, n_chunks: int, target: int):
 def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), solver: str = "fatrop",
             perturb_prob: float = P_PERTURB, chunk: int = CHUNK, progress: bool = True,
             keep_parts: bool = False, max_chunks: int | None = None, command: str | None = None,
-            protocol=None, family: str = "train", driver=None):
+            protocol=None, family: str = "train", driver: Driven | None = None):
     """Collect ``rollouts`` kept expert episodes into ``out`` (see the module docstring).
 
     Episodes run under ``protocol`` (default ``paper``): only those that reach the goal within
@@ -408,7 +418,7 @@ def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), s
     resuming); the function then returns ``None`` and leaves the parts folder in place.
     Returns the written ``Dataset`` otherwise.  ``family`` picks the training range
     (``training_range``: the paper's ``train``, or ``broad`` for ``broad-train``).  ``driver``: a
-    PIER-Flow or BC checkpoint that drives while the expert labels (DAgger, ``pierflow.expert.dagger``);
+    ``Driven`` whose policy drives while the expert labels (DAgger, ``pierflow.eval.dagger.collect``);
     ``rollouts`` then counts driven episodes, kept whatever their outcome.
     """
     from ..progress import bar as progress_bar
@@ -417,9 +427,7 @@ def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), s
     target = _shard_target(rollouts, shard)
     out = Path(out)
     job = Job(seed, shard, solver, perturb_prob, chunk, protocols.get(protocol),
-              out.with_name(out.name + ".parts"), training_range(family), str(driver) if driver else None)
-    if driver:
-        load_driver(driver)                 # a checkpoint that cannot drive is refused before any work
+              out.with_name(out.name + ".parts"), training_range(family), driver)
     t0 = time.perf_counter()
     done = _open_parts(job)
     resumed = len(done)
@@ -435,7 +443,7 @@ def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), s
     if not book.reached():
         return None
     pieces, counts, tally = _join(job, book.prefix_kept()[1], target)
-    drive = {"driver": driver_meta(driver), "outcomes": tally.pop("outcomes")} if driver else {}
+    drive = {"driver": dict(driver.meta), "outcomes": tally.pop("outcomes")} if driver else {}
     meta = {"kind": "dagger" if driver else "expert", **drive, "family": job.family, **_family_version(job.family), "seed": seed, "shard": list(shard),
             "rollouts_requested": rollouts, "kept": target, "attempts": tally["attempts"], "rejected": counts,
             "solver": solver, "expert": _expert_meta(solver), "perturb": {
@@ -503,21 +511,25 @@ def merge(paths, out, command: str | None = None):
 # ----------------------------------------------------------------------------------------
 # command line
 # ----------------------------------------------------------------------------------------
-def add_cli(sub) -> None:
-    p = sub.add_parser("collect", help="collect MPC expert demonstrations into a dataset (.npz)")
-    p.add_argument("--rollouts", type=int, default=2000, help="successful episodes to keep (paper: 2000)")
+def add_collect_arguments(p, perturb: float = P_PERTURB, out=None) -> None:
+    """The options ``collect`` shares with ``dagger`` (``pierflow.eval.dagger``)."""
+    p.add_argument("--rollouts", type=int, default=2000, help="episodes to keep (paper: 2000 successful ones)")
     p.add_argument("--workers", type=int, default=1, help="parallel processes, one solver each")
     p.add_argument("--seed", type=int, default=0, help="selects a block of training-family scenarios")
     p.add_argument("--family", default="paper", help="paper (the train range) or broad (broad-train)")
     p.add_argument("--shard", default=None, help="i/n: collect the i-th of n disjoint slices")
     p.add_argument("--solver", choices=("fatrop", "ipopt"), default="fatrop")
-    p.add_argument("--perturb", type=float, default=P_PERTURB, help="perturbation probability per step")
+    p.add_argument("--perturb", type=float, default=perturb, help="perturbation probability per step")
     p.add_argument("--chunk", type=int, default=CHUNK, help="attempts per resumable part file")
-    p.add_argument("--driver", default=None, help="DAgger: this PIER-Flow or BC checkpoint drives, the expert labels")
     p.add_argument("--keep-parts", action="store_true", help="keep OUT.parts/ after joining")
     p.add_argument("--no-progress", action="store_true")
     protocols.add_argument(p)
-    p.add_argument("--out", default=str(dsmod.DEFAULT_FULL))
+    p.add_argument("--out", required=out is None, default=out)
+
+
+def add_cli(sub) -> None:
+    p = sub.add_parser("collect", help="collect MPC expert demonstrations into a dataset (.npz)")
+    add_collect_arguments(p, out=str(dsmod.DEFAULT_FULL))
     p.set_defaults(func=_cli_collect)
     m = sub.add_parser("merge", help="join dataset shards written by `collect --shard i/n`")
     m.add_argument("shards", nargs="+")
@@ -530,8 +542,7 @@ def _cli_collect(args) -> int:
     t0 = time.perf_counter()
     ds = collect(args.rollouts, args.out, workers=args.workers, seed=args.seed, shard=parse_shard(args.shard),
                  solver=args.solver, perturb_prob=args.perturb, chunk=args.chunk, progress=not args.no_progress,
-                 keep_parts=args.keep_parts, command=cmd, protocol=args.protocol, family=args.family,
-                 driver=args.driver)
+                 keep_parts=args.keep_parts, command=cmd, protocol=args.protocol, family=args.family)
     print(f"wrote {args.out}: {ds.summary()}; {ds.meta['attempts']} attempts in "
           f"{time.perf_counter() - t0:.1f} s with {args.workers} worker(s)")
     return 0

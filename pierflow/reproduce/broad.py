@@ -9,7 +9,7 @@ selected by its closed loop on ``broad-val`` cases) -> pack-<model>-broad (the w
 ``generalisation``: the rows joined into ``generalisation.json`` with Wilson intervals and the
 failures broken down by obstacle count and goal distance (``pierflow.eval.generalisation``).
 
-With ``--set dagger=N`` (one round of DAgger, ``pierflow.expert.dagger``) the PIER-Flow trained on
+With ``--set dagger=N`` (one round of DAgger, ``pierflow.eval.dagger``) the PIER-Flow trained on
 the expert's episodes becomes the driver (``driver-train-pierflow-broad``, ``driver-pack-pierflow-broad``),
 ``dagger-broad`` runs it on N broad-train episodes of another block (``dagger_seed``) with the
 expert labelling every state it reaches, ``aggregate-broad`` joins the two datasets, and both models
@@ -80,21 +80,21 @@ def dagger(root, cfg, profile, expert_rec, log) -> tuple[dict, dict]:
 
 def relabelled(root, cfg, profile, driver_rec, log) -> dict:
     """``dagger-broad``: the driver's own episodes on broad-train block ``dagger_seed``, every state
-    labelled by the expert (``collect --driver``), without the collector's perturbations."""
+    labelled by the expert (``python -m pierflow dagger``), without the collector's perturbations."""
     ck = driver_rec["outputs"]["checkpoint"]
     conf = {"driver": driver_rec["hash"], "rollouts": cfg["dagger"], "seed": cfg["dagger_seed"], "solver": "fatrop",
             "perturb": 0.0, "protocol": cfg["protocol"], "family": cfg["family"]}
     step = Step(root, "dagger-broad", conf)
     out = step.dir / "dataset.npz"
-    step.command = (f"python -m pierflow collect --driver {ck} --rollouts {cfg['dagger']} --workers {cfg['workers']} "
+    step.command = (f"python -m pierflow dagger --driver {ck} --rollouts {cfg['dagger']} --workers {cfg['workers']} "
                     f"--seed {cfg['dagger_seed']} --perturb 0 --protocol {cfg['protocol']} --family {cfg['family']} "
                     f"--out {out}")
 
     def work(step):
-        from ..expert.collect import collect
-        ds = collect(cfg["dagger"], out, workers=cfg["workers"], seed=cfg["dagger_seed"], perturb_prob=0.0,
+        from ..eval.dagger import collect
+        ds = collect(cfg["dagger"], out, ck, workers=cfg["workers"], seed=cfg["dagger_seed"], perturb_prob=0.0,
                      command=f"pierflow reproduce --profile {profile}", protocol=cfg["protocol"],
-                     family=cfg["family"], driver=ck, progress=False)
+                     family=cfg["family"], progress=False)
         log(f"dagger: {ds.summary()}; the driver's outcomes {ds.meta['outcomes']}")
         return {"dataset": str(out), "samples": len(ds), "episodes": ds.n_episodes, "outcomes": ds.meta["outcomes"]}
 

@@ -9,12 +9,17 @@ expert's episodes and these relabelled ones.
 ``Relabel`` is the controller of such an episode.  It executes the driver's chunks exactly as the
 benchmark does (``execute_steps`` commands of each, then a new chunk), and at every control step it
 also asks the expert for a chunk from the state reached: that chunk is the label, carried in
-``plan.info["label"]``.  ``collect --driver CHECKPOINT`` runs it through the collector's episode
-loop (``collect.run_expert_episode``), so parts, resuming, workers and the dataset format are the
-collector's.  Every driven episode is kept, whatever its outcome, unless one of its labels came
-from a solver fallback (such a label is not the expert's optimum).
+``plan.info["label"]``.  ``python -m pierflow dagger --driver CHECKPOINT`` runs it through the
+expert collector (``pierflow.expert.collect``, handed a ``collect.Driven``), so parts, resuming,
+workers and the dataset format are the collector's.  Every driven episode is kept, whatever its
+outcome, unless one of its labels came from a solver fallback (such a label is not the expert's
+optimum).
 """
 from __future__ import annotations
+
+import functools
+import sys
+import time
 
 import numpy as np
 
@@ -56,6 +61,26 @@ def label_of(plan: Plan) -> Plan:
     return plan.info.get("label", plan)
 
 
+def _relabel(checkpoint: str, expert: Controller) -> Relabel:
+    return Relabel(load_driver(checkpoint), expert)
+
+
+def driven(checkpoint):
+    """The collector's ``Driven`` for ``checkpoint``: each worker wraps its expert in ``Relabel``
+    behind that policy; the checkpoint's kind and SHA-256 fingerprint the collection."""
+    from ..expert.collect import Driven
+    load_driver(checkpoint)                 # a checkpoint that cannot drive is refused before any work
+    return Driven(make=functools.partial(_relabel, str(checkpoint)), meta=driver_meta(checkpoint))
+
+
+def collect(rollouts: int, out, checkpoint, **kwargs):
+    """``rollouts`` driven episodes of ``checkpoint``, labelled by the expert, into ``out``
+    (``pierflow.expert.collect.collect`` with its keyword arguments; no perturbations by default)."""
+    from ..expert.collect import collect as run_collect
+    kwargs.setdefault("perturb_prob", 0.0)
+    return run_collect(rollouts, out, driver=driven(checkpoint), **kwargs)
+
+
 def load_driver(checkpoint) -> Controller:
     """The learned controller that drives: a PIER-Flow or BC checkpoint (prefix or ``.json``)."""
     from ..registry import load_controller
@@ -80,3 +105,27 @@ def relabelled_episode(scenario, driver: Controller, expert: Controller, protoco
     hooks = EpisodeHooks(after_plan=lambda sim, view, plan, ms: labels.append(label_of(plan).chunk[0]))
     result = run_episode(scenario, Relabel(driver, expert), protocol=protocol, hooks=hooks)
     return result, np.asarray(labels)
+
+
+# ----------------------------------------------------------------------------------------
+# command line
+# ----------------------------------------------------------------------------------------
+def add_cli(sub) -> None:
+    from ..expert.collect import add_collect_arguments
+    p = sub.add_parser("dagger", help="DAgger: a learned policy drives, the MPC expert labels every state it reaches")
+    p.add_argument("--driver", required=True, help="the PIER-Flow or BC checkpoint that drives")
+    add_collect_arguments(p, perturb=0.0)
+    p.set_defaults(func=_cli)
+
+
+def _cli(args) -> int:
+    from ..expert.collect import parse_shard
+    cmd = "python -m pierflow " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0] else None
+    t0 = time.perf_counter()
+    ds = collect(args.rollouts, args.out, args.driver, workers=args.workers, seed=args.seed,
+                 shard=parse_shard(args.shard), solver=args.solver, perturb_prob=args.perturb, chunk=args.chunk,
+                 progress=not args.no_progress, keep_parts=args.keep_parts, command=cmd, protocol=args.protocol,
+                 family=args.family)
+    print(f"wrote {args.out}: {ds.summary()}; the driver's outcomes {ds.meta['outcomes']}; "
+          f"{time.perf_counter() - t0:.1f} s with {args.workers} worker(s)")
+    return 0
