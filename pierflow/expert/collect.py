@@ -531,7 +531,7 @@ def add_cli(sub) -> None:
     p = sub.add_parser("collect", help="collect MPC expert demonstrations into a dataset (.npz)")
     add_collect_arguments(p, out=str(dsmod.DEFAULT_FULL))
     p.set_defaults(func=_cli_collect)
-    m = sub.add_parser("merge", help="join dataset shards written by `collect --shard i/n`")
+    m = sub.add_parser("merge", help="join datasets of one family: the shards of `collect --shard i/n`, or expert and `dagger` data")
     m.add_argument("shards", nargs="+")
     m.add_argument("--out", required=True)
     m.set_defaults(func=_cli_merge)
