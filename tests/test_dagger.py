@@ -85,6 +85,8 @@ def test_the_broad_profile_with_a_dagger_round(tmp_path):
     assert {"driver-pack-pierflow-broad", "dagger-broad", "aggregate-broad"} <= set(records)
     assert records["pack-pierflow-broad"]["step"] == "pack-pierflow-broad-dagger"
     assert records["aggregate-broad"]["outputs"]["episodes"] == 5
+    from pierflow.expert import dataset as dsmod
+    assert dsmod.load(records["aggregate-broad"]["outputs"]["dataset"]).meta["kind"] == "aggregate"
     assert records["train-bc-broad"]["config"]["data"] == records["aggregate-broad"]["hash"]
     assert records["dagger-broad"]["config"]["driver"] == records["driver-pack-pierflow-broad"]["hash"]
 

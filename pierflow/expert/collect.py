@@ -503,6 +503,8 @@ def merge(paths, out, command: str | None = None):
                  "parts": [{"kind": p.meta.get("kind", "expert"), "episodes": p.n_episodes,
                             **({"driver": p.meta["driver"]} if "driver" in p.meta else {})} for p in parts],
                  "shard": None, "command": command or "pierflow.expert.collect.merge"})
+    if len({part["kind"] for part in meta["parts"]}) > 1:
+        meta["kind"] = "aggregate"          # the expert's episodes and driven ones (DAgger)
     full = dsmod.concatenate(parts, meta=meta)
     dsmod.save(out, full)
     return full
