@@ -154,6 +154,13 @@ def test_the_broad_profile_runs_end_to_end_and_ships(tmp_path):
     assert cfg["storage"]["dtype"] == "int8"
     table = json.loads(open(records["generalisation"]["outputs"]["results"]).read())
     assert set(table["families"]) == {"broad", "paper"}
+    import shlex
+
+    from pierflow.cli import main as cli_main
+    argv = shlex.split(records["generalisation"]["command"])[3:]      # the recorded command runs as printed
+    argv[argv.index("--out") + 1] = str(tmp_path / "again.json")
+    assert cli_main(argv) == 0
+    assert json.loads((tmp_path / "again.json").read_text()) == table
     assert set(table["families"]["broad"]["controllers"]) == set(over["controllers"])
     data = tmp_path / "data"
     out = manifest.ship(records, "broad", reproduce.PROFILES["broad"], data_dir=data, log=lambda *a: None)

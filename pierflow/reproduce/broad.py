@@ -138,7 +138,9 @@ def rows(root, cfg, models: dict, log) -> dict:
 def table(root, fam_rows: dict, log) -> dict:
     """The generalisation table: the rows of each family joined (``pierflow.eval.generalisation``)."""
     step = Step(root, "generalisation", {"rows": {f: {n: r["hash"] for n, r in rs.items()} for f, rs in fam_rows.items()}})
-    step.command = "bench.merge of each family's bench-<family>-* rows + generalisation.build"
+    rows = " ".join(f"--rows {f}={r['outputs']['results']}" for f, rs in fam_rows.items() for r in rs.values())
+    step.command = (f"python -m pierflow generalisation {rows} --out {step.dir}/generalisation.json "
+                    f"--md {step.dir}/generalisation.md --figure {step.dir}/generalisation.png")
 
     def work(step):
         from ..eval import bench

@@ -180,8 +180,27 @@ def files_table(manifest) -> str:
     for s in manifest["steps"]:
         files = [f"`{f['shipped'].removeprefix('data/')}` `{f['sha256'][:12]}`" for f in s["files"] if f.get("shipped")]
         if files:
-            lines.append(f"| {s['step']} | {'<br>'.join(files)} | `{s['command']}` |")
+            lines.append(f"| {s['step']} | {'<br>'.join(files)} | `{_short_command(s['command'])}` |")
     return "\n".join(lines) + "\n"
+
+
+def _short_command(command: str, keep: int = 2, flag: str = "--rows") -> str:
+    """``command`` with the run of ``flag`` (the generalisation step's 34 ``--rows``) cut to its first
+    ``keep``, and how many more the manifest's full command has."""
+    words = command.split(" ")
+    counts = {flag: words.count(flag)}
+    out, seen, i = [], {}, 0
+    while i < len(words):
+        w = words[i]
+        seen[w] = seen.get(w, 0) + 1
+        if counts.get(w, 0) > keep + 1 and seen[w] > keep:
+            if seen[w] == keep + 1:
+                out.append(f"... ({counts[w] - keep} more {w}: the manifest has them)")
+            i += 2                          # the option and its value
+            continue
+        out.append(w)
+        i += 1
+    return " ".join(out)
 
 
 def _blocks() -> dict:
@@ -242,6 +261,28 @@ def add_cli(sub) -> None:
     p.add_argument("--update", metavar="FILE", action="append",
                    help="rewrite every generated table of FILE instead (repeatable: README.md, data/README.md)")
     p.set_defaults(func=_cli)
+    g = sub.add_parser("generalisation", help="the generalisation table (chapter 08): each family's benchmark "
+                                             "rows joined, with Wilson intervals and the failures broken down")
+    g.add_argument("--rows", action="append", metavar="FAMILY=FILE", required=True,
+                   help="a `bench` results file of one family's rows, e.g. broad=rows.json (repeatable)")
+    g.add_argument("--out", required=True, help="the table's JSON")
+    g.add_argument("--md", help="also its markdown here")
+    g.add_argument("--figure", help="also its figure here")
+    g.set_defaults(func=_cli_generalisation)
+
+
+def _cli_generalisation(args) -> int:
+    from ..errors import PierflowError
+    from ..eval import bench
+    from ..eval.generalisation import build
+    files: dict = {}
+    for item in args.rows:
+        family, sep, path = item.partition("=")
+        if not sep or not family or not path:
+            raise PierflowError(f"--rows {item!r}: write FAMILY=FILE, e.g. broad=rows.json")
+        files.setdefault(family, []).append(bench.load_results(path))
+    write_generalisation(build({f: bench.merge(docs) for f, docs in files.items()}), args.out, args.md, args.figure)
+    return 0
 
 
 def _cli(args) -> int:
