@@ -54,8 +54,9 @@ def load_controller(name: str, shield=False, **kwargs) -> Controller:
     """The controller ``name`` (see ``REGISTRY``), with the reference weights in ``data/``.
 
     Keyword arguments go to the controller (e.g. ``checkpoint=``, ``M=``, ``k=``).  ``shield``
-    (``True``, or a dict of filter settings such as ``{"margin": 0.05, "alpha": 2.0}``) wraps it in
-    the safety filter (``pierflow.policies.shield``); ``<name>-shielded`` names do so by default.
+    (``True``: the controller's own settings, ``shield.settings_for``; or a dict such as
+    ``{"margin": 0.05, "alpha": 2.0}``) wraps it in the safety filter (``pierflow.policies.shield``);
+    ``<name>-shielded`` names do so by default.
     A missing module or weights file is one ``PierflowError`` line that names the controller.
     """
     if name not in REGISTRY:
@@ -70,8 +71,8 @@ def load_controller(name: str, shield=False, **kwargs) -> Controller:
     except FileNotFoundError as exc:
         raise PierflowError(f"controller {name!r}: {exc}") from None
     if shield:
-        from .policies.shield import wrap
-        ctrl = wrap(ctrl, **(shield if isinstance(shield, dict) else {}))
+        from .policies.shield import settings_for, wrap
+        ctrl = wrap(ctrl, **(shield if isinstance(shield, dict) else settings_for(name)))
     return ctrl
 
 

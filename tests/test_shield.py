@@ -188,3 +188,18 @@ def test_the_int8_batch_study_finds_batches_equal_to_single_calls(capsys):
     assert studies.run_study("int8-batch", ["--observations", "20"]) == 0
     assert capsys.readouterr().out.count("batch equals single calls: True") == 4
     assert compare("bc", {}, observations(limit=10))["equal"]
+
+
+def test_each_shielded_controller_gets_its_own_settings(monkeypatch):
+    """``shield.SETTINGS`` (the broad policies') reach ``load_controller`` and the step hashes; equal
+    settings keep the steps' configuration as it was."""
+    from pierflow.policies import shield
+    from pierflow.reproduce.stages import _shield_config
+    assert _shield_config(["pierflow-shielded", "bc-broad-shielded"]) == {"shield": shield.DEFAULTS}
+    other = {"margin": 0.1, "alpha": 4.0}
+    monkeypatch.setitem(shield.SETTINGS, "bc-broad", other)
+    ctrl = registry.load_controller("bc-broad-shielded")
+    assert (ctrl.margin, ctrl.alpha) == (0.1, 4.0)
+    assert (registry.load_controller("bc-shielded").margin, registry.load_controller("bc", shield=True).alpha) == (0.05, 8.0)
+    assert _shield_config(["bc-broad-shielded"]) == {"shield": other}
+    assert _shield_config(["pierflow-shielded", "bc-broad-shielded"])["shield"]["bc-broad-shielded"] == other

@@ -40,6 +40,15 @@ from .cbf import CBFController, barrier_rows
 
 # chosen on the val family by the rule in data/README.md ("The safety filter's settings")
 DEFAULTS = {"margin": 0.05, "alpha": 8.0}
+# the broad family's policies: chosen on broad-val by the same rule (the record of trials, "The safety
+# filter's settings for the broad policies")
+BROAD = dict(DEFAULTS)
+SETTINGS = {"pierflow-broad": BROAD, "bc-broad": BROAD}
+
+
+def settings_for(name: str) -> dict:
+    """The filter settings of the controller ``name`` (unshielded): ``SETTINGS``, else ``DEFAULTS``."""
+    return dict(SETTINGS.get(name, DEFAULTS))
 
 
 class Shield(Controller):
@@ -187,5 +196,6 @@ def _rows(view: View, idx) -> View:
 
 def wrap(inner: Controller, margin: float = DEFAULTS["margin"], alpha: float = DEFAULTS["alpha"],
          max_constraints: int = 8) -> Shield:
-    """``load_controller(name, shield=True or {settings})``: ``inner`` behind the filter (``DEFAULTS``)."""
+    """``load_controller(name, shield=True or {settings})``: ``inner`` behind the filter (``DEFAULTS``;
+    ``load_controller`` passes ``settings_for(name)``)."""
     return Shield(inner, margin=margin, alpha=alpha, max_constraints=max_constraints)

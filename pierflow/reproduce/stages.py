@@ -24,11 +24,14 @@ ROW_PARTS = 8       # a Table II row that may run in parts does, each saved (an 
 
 
 def _shield_config(names) -> dict:
-    """``{"shield": settings}`` when a step runs a shielded controller (so new settings rebuild it), else ``{}``."""
-    if not any(n in SHIELDED for n in names):
+    """``{"shield": settings}`` when a step runs a shielded controller (so new settings rebuild it), else
+    ``{}``; ``{"shield": {name: settings}}`` when its shielded controllers have different settings."""
+    from ..policies.shield import settings_for
+    own = {n: settings_for(SHIELDED[n]) for n in names if n in SHIELDED}
+    if not own:
         return {}
-    from ..policies.shield import DEFAULTS
-    return {"shield": dict(DEFAULTS)}
+    distinct = {tuple(sorted(v.items())) for v in own.values()}
+    return {"shield": next(iter(own.values())) if len(distinct) == 1 else own}
 
 
 def shipped_hash(model: str) -> str | None:
