@@ -350,8 +350,12 @@ viz_gen.draw_corrections(case, driven, labels);
 # driven episode is kept, whatever its outcome), `python -m pierflow merge` joins them to the expert's
 # episodes, and `reproduce --profile broad --set dagger=2000` runs one round end to end: the PIER-Flow
 # of the 2000 expert episodes drives 2000 more, and both policies are trained again on the union.
-# Its rule and outcome are in the record of trials ("The expert's corrections on the policy's own
-# states: DAgger").
+# Run once with its rule fixed beforehand (the record of trials, "The expert's corrections on the
+# policy's own states: DAgger"), one round did not beat twice the expert's own data: on broad-val
+# 500..1499 it reached 936 successes and 31 collisions in float32 against 943 and 29, and stored in
+# int8 it fell to 573 successes.  The relabelled states carry the driver's own yaw rates, which the
+# expert never produces, and the normaliser scales those up.  What the policy visits changes the
+# data in ways the expert's own episodes never did.
 
 # %% [markdown]
 # ### Your own scenario
