@@ -195,7 +195,8 @@ def test_each_shielded_controller_gets_its_own_settings(monkeypatch):
     settings keep the steps' configuration as it was."""
     from pierflow.policies import shield
     from pierflow.reproduce.stages import _shield_config
-    assert _shield_config(["pierflow-shielded", "bc-broad-shielded"]) == {"shield": shield.DEFAULTS}
+    assert _shield_config(["pierflow-shielded", "bc-shielded"]) == {"shield": shield.DEFAULTS}
+    assert _shield_config(["bc-broad-shielded"]) == {"shield": shield.BROAD}
     other = {"margin": 0.1, "alpha": 4.0}
     monkeypatch.setitem(shield.SETTINGS, "bc-broad", other)
     ctrl = registry.load_controller("bc-broad-shielded")

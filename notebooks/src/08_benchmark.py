@@ -294,10 +294,13 @@ if gen_table is not None:
 # with one, 27 % with six), partly for the same reason: it has to steer around more of them off its
 # one learned direction.  The filter turns most of those collisions into timeouts (the robot is
 # kept safe, not taken to its goal), but not all: some broad episodes still collide behind it.  The
-# next cell replays them and prints when each is hit and how fast the robot is moving then.  The
-# filter's settings (margin 0.05 m, alpha 8 /s) were chosen on the paper's family and left as they
-# were.  Trained on the broad family, the same recipe closes most of the gap: compare the rows
-# "(broad)" above.
+# next cell replays them and prints when each is hit and how fast the robot is moving then.  That
+# filter keeps the settings chosen on the paper's family (margin 0.05 m, alpha 8 /s).  Trained on
+# the broad family, the same recipe closes most of the gap: compare the rows "(broad)" above.
+# Their filter has settings of its own, chosen on broad-val (margin 0.02 m, alpha 1 /s,
+# `shield.BROAD`): no setting there was both free of collisions and as successful as the bare
+# policy, so the rule took the one without collisions, a filter that keeps away early and trades
+# collisions for timeouts.
 
 # %%
 if gen_table is not None:

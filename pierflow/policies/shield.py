@@ -40,9 +40,9 @@ from .cbf import CBFController, barrier_rows
 
 # chosen on the val family by the rule in data/README.md ("The safety filter's settings")
 DEFAULTS = {"margin": 0.05, "alpha": 8.0}
-# the broad family's policies: chosen on broad-val by the same rule (the record of trials, "The safety
-# filter's settings for the broad policies")
-BROAD = dict(DEFAULTS)
+# the broad family's policies: chosen on broad-val 500..2499 by the same rule (the record of trials, "The
+# safety filter's settings for the broad policies"); no setting was admissible, this one has no collision
+BROAD = {"margin": 0.02, "alpha": 1.0}
 SETTINGS = {"pierflow-broad": BROAD, "bc-broad": BROAD}
 
 
