@@ -143,14 +143,11 @@ def table(root, fam_rows: dict, log) -> dict:
                     f"--md {step.dir}/generalisation.md --figure {step.dir}/generalisation.png")
 
     def work(step):
-        from ..eval import bench
-        from ..eval.generalisation import build
-        from ..viz.outputs import write_generalisation
-        docs = {f: bench.merge([bench.load_results(r["outputs"]["results"]) for r in rs.values()])
-                for f, rs in fam_rows.items()}
+        from ..viz.outputs import generalisation_table
         paths = {"results": step.dir / "generalisation.json", "table": step.dir / "generalisation.md",
                  "figure": step.dir / "generalisation.png"}
-        write_generalisation(build(docs), paths["results"], paths["table"], paths["figure"], log=log)
+        files = {f: [r["outputs"]["results"] for r in rs.values()] for f, rs in fam_rows.items()}
+        generalisation_table(files, paths["results"], paths["table"], paths["figure"], log=log)
         return {k: str(v) for k, v in paths.items()}
 
     return run_step(step, work, log)
@@ -158,7 +155,7 @@ def table(root, fam_rows: dict, log) -> dict:
 
 def run(root, cfg, profile, log, only=None) -> dict:
     """Every step of the profile (``only="train"``: up to the packed models); ``{step: record}``."""
-    records, data_rec, tag = {}, None, ""
+    records, tag = {}, ""
     need = bool(cfg["dagger"]) or stages.untrained(root, cfg, MODELS)
     records["collect-broad"], _ = stages.collect(root, cfg, profile, log, need_files=need)
     records["dataset-info-broad"] = stages.dataset_info(root, records["collect-broad"], log, suffix="-broad")

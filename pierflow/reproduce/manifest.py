@@ -118,7 +118,6 @@ def check(manifest=MANIFEST, repo: Path = REPO_DIR) -> list[str]:
     return bad
 
 
-
 def restore(root, names, profile: str, data_dir: Path = DATA_DIR, log=print) -> list[str]:
     """Seed the step folders ``names`` of ``profile``'s shipped manifest under ``root``: each gets the
     record the manifest gives (its hash, command, machine, time) and its shipped files, copied back

@@ -273,16 +273,23 @@ def add_cli(sub) -> None:
 
 def _cli_generalisation(args) -> int:
     from ..errors import PierflowError
-    from ..eval import bench
-    from ..eval.generalisation import build
     files: dict = {}
     for item in args.rows:
         family, sep, path = item.partition("=")
         if not sep or not family or not path:
             raise PierflowError(f"--rows {item!r}: write FAMILY=FILE, e.g. broad=rows.json")
-        files.setdefault(family, []).append(bench.load_results(path))
-    write_generalisation(build({f: bench.merge(docs) for f, docs in files.items()}), args.out, args.md, args.figure)
+        files.setdefault(family, []).append(path)
+    generalisation_table(files, args.out, args.md, args.figure)
     return 0
+
+
+def generalisation_table(files: dict, out, md=None, figure=None, log=print) -> None:
+    """``{family: [bench results files]}``: each family's rows merged, the table built and written
+    (``write_generalisation``); the ``generalisation`` command and the broad profile's step."""
+    from ..eval import bench
+    from ..eval.generalisation import build
+    docs = {f: bench.merge([bench.load_results(p) for p in paths]) for f, paths in files.items()}
+    write_generalisation(build(docs), out, md, figure, log=log)
 
 
 def _cli(args) -> int:
