@@ -91,6 +91,35 @@ def test_the_broad_profile_with_a_dagger_round(tmp_path):
     assert records["dagger-broad"]["config"]["driver"] == records["driver-pack-pierflow-broad"]["hash"]
 
 
+def test_the_broad_profile_with_the_papers_rollouts(tmp_path):
+    """collect-broad and the paper profile's collect -> mixed-broad (merge --mixed) -> both models on the
+    union; the paper's data is the full profile's own collect step, and dagger does not combine with it."""
+    from pierflow import reproduce
+    from pierflow.expert import dataset as dsmod
+    from pierflow.reproduce import stages
+    over = {"rollouts": 2, "paper_rollouts": 2, "epochs": 1, "select": "val", "closed_loop_every": 0,
+            "closed_loop_cases": 0, "patience": 0, "episodes": 2, "controllers": ["goal", "pierflow-broad"]}
+    records = reproduce.run("broad", root=tmp_path / "r", overrides=over, log=lambda *a: None, only="train")
+    full = {**reproduce._settings("full", {"rollouts": 2}), "family": "paper"}
+    assert records["collect"]["hash"] == stages.collect_step(tmp_path / "r", full).hash
+    assert records["pack-pierflow-broad"]["step"] == "pack-pierflow-broad-mixed"
+    assert records["train-pierflow-broad"]["config"]["data"] == records["mixed-broad"]["hash"]
+    meta = dsmod.load(records["mixed-broad"]["outputs"]["dataset"]).meta
+    assert meta["families"] == ["broad-train", "train"] and meta["family"] == "broad-train" and records["mixed-broad"]["outputs"]["episodes"] == 4
+    with pytest.raises(PierflowError, match="do not combine"):
+        reproduce.run("broad", root=tmp_path / "r", overrides={**over, "dagger": 2}, log=lambda *a: None)
+
+
+def test_merge_refuses_two_families_unless_mixed(tmp_path):
+    from pierflow.expert.collect import CollectError, collect, merge
+    a = collect(1, tmp_path / "a.npz", seed=0, family="broad", progress=False)
+    b = collect(1, tmp_path / "b.npz", seed=0, family="paper", progress=False)
+    with pytest.raises(CollectError, match="different families.*--mixed"):
+        merge([tmp_path / "a.npz", tmp_path / "b.npz"], tmp_path / "m.npz")
+    ds = merge([tmp_path / "a.npz", tmp_path / "b.npz"], tmp_path / "m.npz", mixed=True)
+    assert len(ds) == len(a) + len(b) and [p["family"] for p in ds.meta["parts"]] == ["broad-train", "train"]
+
+
 def test_the_default_broad_profile_keeps_the_shipped_step_hashes():
     """``dagger = 0`` (the default) builds the steps the shipped broad manifest records."""
     from pierflow import reproduce

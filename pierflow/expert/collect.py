@@ -481,17 +481,20 @@ def _expert_meta(solver: str) -> dict:
     return {"controller": "mpc", "solver": solver, "weights": WEIGHTS, "execute_steps": 1}
 
 
-def merge(paths, out, command: str | None = None):
+def merge(paths, out, command: str | None = None, mixed: bool = False):
     """Join shard files (in the order given) into one dataset; counts in ``meta`` are summed.
 
     An expert dataset and a driven one (DAgger) of the same family join the same way; ``meta["parts"]``
-    says what each part was."""
+    says what each part was.  Datasets of different families join only when ``mixed``: ``meta["family"]``
+    stays the first part's (it names the validation range, ``selection.val_range``) and
+    ``meta["families"]`` lists every part's."""
     if not paths:
         raise CollectError("merge: give at least one shard file")
     parts = [dsmod.load(p) for p in paths]
-    families = {p.meta.get("family", "train") for p in parts}
-    if len(families) > 1:
-        raise CollectError(f"merge: the datasets come from different families ({', '.join(sorted(families))})")
+    families = [p.meta.get("family", "train") for p in parts]
+    if len(set(families)) > 1 and not mixed:
+        raise CollectError(f"merge: the datasets come from different families ({', '.join(sorted(set(families)))}); "
+                           "--mixed joins them")
     counts, kept, att = {}, 0, 0
     for p in parts:
         for k, v in p.meta.get("rejected", {}).items():
@@ -500,9 +503,12 @@ def merge(paths, out, command: str | None = None):
         att += p.meta.get("attempts", p.n_episodes)
     meta = dict(parts[0].meta)
     meta.update({"kept": kept, "attempts": att, "rejected": counts, "merged_from": [str(p) for p in paths],
-                 "parts": [{"kind": p.meta.get("kind", "expert"), "episodes": p.n_episodes,
-                            **({"driver": p.meta["driver"]} if "driver" in p.meta else {})} for p in parts],
+                 "parts": [{"kind": p.meta.get("kind", "expert"), "episodes": p.n_episodes, "family": fam,
+                            **({"driver": p.meta["driver"]} if "driver" in p.meta else {})}
+                           for p, fam in zip(parts, families)],
                  "shard": None, "command": command or "pierflow.expert.collect.merge"})
+    if len(set(families)) > 1:
+        meta["families"] = families
     if len({part["kind"] for part in meta["parts"]}) > 1:
         meta["kind"] = "aggregate"          # the expert's episodes and driven ones (DAgger)
     full = dsmod.concatenate(parts, meta=meta)
@@ -533,9 +539,10 @@ def add_cli(sub) -> None:
     p = sub.add_parser("collect", help="collect MPC expert demonstrations into a dataset (.npz)")
     add_collect_arguments(p, out=str(dsmod.DEFAULT_FULL))
     p.set_defaults(func=_cli_collect)
-    m = sub.add_parser("merge", help="join datasets of one family: the shards of `collect --shard i/n`, or expert and `dagger` data")
+    m = sub.add_parser("merge", help="join datasets: the shards of `collect --shard i/n`, expert and `dagger` data, or two families (--mixed)")
     m.add_argument("shards", nargs="+")
     m.add_argument("--out", required=True)
+    m.add_argument("--mixed", action="store_true", help="join datasets of different families (the first names the val range)")
     m.set_defaults(func=_cli_merge)
 
 
@@ -551,6 +558,6 @@ def _cli_collect(args) -> int:
 
 
 def _cli_merge(args) -> int:
-    ds = merge(args.shards, args.out, command="python -m pierflow " + " ".join(sys.argv[1:]))
+    ds = merge(args.shards, args.out, command="python -m pierflow " + " ".join(sys.argv[1:]), mixed=args.mixed)
     print(f"wrote {args.out}: {ds.summary()}")
     return 0

@@ -15,19 +15,25 @@ the expert's episodes becomes the driver (``driver-train-pierflow-broad``, ``dri
 expert labelling every state it reaches, ``aggregate-broad`` joins the two datasets, and both models
 are trained on the union (``train-<model>-broad-dagger``, ``pack-<model>-broad-dagger``).
 
+With ``--set paper_rollouts=N`` the full profile's ``collect`` step (N expert rollouts on the paper's
+``train`` range; N = 2000 is the very step of the paper's profile) joins the broad rollouts in
+``mixed-broad`` (``merge --mixed``), and both models are trained on the union
+(``train-<model>-broad-mixed``, ``pack-<model>-broad-mixed``).  It does not combine with ``dagger``.
+
 ``--ship`` copies the broad checkpoints and the table into ``data/`` with the manifest
 ``data/results/reproduce_broad.json``.  The paper's ``full`` profile is untouched by any of it.
 """
 from __future__ import annotations
 
 from . import stages
-from .steps import Step, run_step
+from .steps import ReproduceError, Step, run_step
 
 MODELS = ("pierflow", "bc")               # trained on the broad family, shipped as <kind>-broad
 BROAD_ROWS = ("pierflow-broad", "bc-broad", "pierflow-broad-shielded", "bc-broad-shielded")
 FAMILIES = {"broad": "broad-eval", "paper": "eval"}    # the generalisation table's columns
 STORAGE = "int8"                          # pierflow.policies.storage: per-row int8 weights (data/ budget)
 DAGGER_TAG = "-dagger"                    # the step names of the models trained on the aggregate
+MIXED_TAG = "-mixed"                      # ... and of those trained on the broad and the paper's rollouts
 
 
 def settings(full: dict, table_rows) -> dict:
@@ -36,7 +42,7 @@ def settings(full: dict, table_rows) -> dict:
             "closed_loop_every", "closed_loop_cases", "patience", "tau_zero_frac", "ema", "workers", "protocol")
     return {"family": "broad", "rollouts": 2000, **{k: full[k] for k in keep},
             "controllers": [*table_rows, *BROAD_ROWS], "families": list(FAMILIES), "episodes": 1000,
-            "eval_seed": 0, "storage": STORAGE, "dagger": 0, "dagger_seed": 1}
+            "eval_seed": 0, "storage": STORAGE, "dagger": 0, "dagger_seed": 1, "paper_rollouts": 0}
 
 
 def trained(root, cfg, profile, data_rec, log, tag: str = "") -> tuple[dict, dict]:
@@ -117,6 +123,26 @@ def aggregate(root, expert_rec, dagger_rec, log) -> dict:
     return run_step(step, work, log, need_files=True)
 
 
+def mixed(root, cfg, profile, broad_rec, log) -> tuple[dict, dict]:
+    """The paper's expert rollouts beside the broad ones: ``({role: record}, the union's record)``.
+    The paper's data is the full profile's own ``collect`` step (the same hash for the same count)."""
+    paper_cfg = {**cfg, "family": "paper", "rollouts": cfg["paper_rollouts"]}
+    records = {"collect": stages.collect(root, paper_cfg, profile, log, need_files=True)[0]}
+    parts = [broad_rec["outputs"]["dataset"], records["collect"]["outputs"]["dataset"]]
+    step = Step(root, "mixed-broad", {"broad": broad_rec["hash"], "paper": records["collect"]["hash"]})
+    out = step.dir / "dataset.npz"
+    step.command = f"python -m pierflow merge {' '.join(parts)} --mixed --out {out}"
+
+    def work(step):
+        from ..expert.collect import merge
+        ds = merge(parts, out, command=step.command, mixed=True)
+        log(f"mixed: {ds.summary()}")
+        return {"dataset": str(out), "samples": len(ds), "episodes": ds.n_episodes}
+
+    records["mixed-broad"] = run_step(step, work, log, need_files=True)
+    return records, records["mixed-broad"]
+
+
 def shipped_model(name: str):
     """``(checkpoint, sha)`` of the shipped weights a Table II controller drives (``None``: it learns nothing)."""
     from ..config import CHECKPOINT_DIR
@@ -156,7 +182,9 @@ def table(root, fam_rows: dict, log) -> dict:
 def run(root, cfg, profile, log, only=None) -> dict:
     """Every step of the profile (``only="train"``: up to the packed models); ``{step: record}``."""
     records, tag = {}, ""
-    need = bool(cfg["dagger"]) or stages.untrained(root, cfg, MODELS)
+    if cfg["dagger"] and cfg["paper_rollouts"]:
+        raise ReproduceError("--set dagger and --set paper_rollouts do not combine: set one of them")
+    need = bool(cfg["dagger"] or cfg["paper_rollouts"]) or stages.untrained(root, cfg, MODELS)
     records["collect-broad"], _ = stages.collect(root, cfg, profile, log, need_files=need)
     records["dataset-info-broad"] = stages.dataset_info(root, records["collect-broad"], log, suffix="-broad")
     data_rec = records["collect-broad"]
@@ -164,6 +192,10 @@ def run(root, cfg, profile, log, only=None) -> dict:
         round_recs, data_rec = dagger(root, cfg, profile, data_rec, log)
         records.update(round_recs)
         tag = DAGGER_TAG
+    elif cfg["paper_rollouts"]:
+        round_recs, data_rec = mixed(root, cfg, profile, data_rec, log)
+        records.update(round_recs)
+        tag = MIXED_TAG
     train_recs, models = trained(root, cfg, profile, data_rec, log, tag)
     records.update(train_recs)
     if only == "train":
