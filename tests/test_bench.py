@@ -204,6 +204,13 @@ def test_reproduce_builds_once_and_rebuilds_only_what_changed(tmp_path):
                         "table", "ablate", "deploy"}
     doc = bench.load_results(rec["table"]["outputs"]["results"])
     assert set(doc["controllers"]) == {"cbf", "bc", "pierflow"} and len(doc["episodes"]) == 6
+    import shlex
+
+    from pierflow.cli import main as cli_main
+    argv = shlex.split(rec["table"]["command"])[3:]      # the recorded bench-merge command runs as printed
+    argv[argv.index("--out") + 1] = str(tmp_path / "again.json")
+    assert cli_main(argv) == 0
+    assert json.loads((tmp_path / "again.json").read_text()) == json.loads(open(rec["table"]["outputs"]["results"]).read())
     lat = json.loads(open(rec["latency"]["outputs"]["results"]).read())
     assert doc["controllers"]["pierflow"]["latency_ms"] == lat["controllers"]["pierflow"]["latency_ms"]
     assert set(json.loads(open(rec["latency-torch"]["outputs"]["results"]).read())["controllers"]) == {"bc", "pierflow"}

@@ -571,14 +571,23 @@ def parse_options(items, names) -> dict:
     return out
 
 
-def _cli_merge(args) -> int:
-    doc = merge([load_results(p) for p in args.results], partial=args.partial)
-    for item in args.latency or []:          # NAME,NAME=FILE takes only those controllers' blocks
+def merge_files(results, latency=(), partial: bool = False, base: Path | None = None) -> dict:
+    """``bench-merge``: the result files merged (``merge``), then each ``latency`` item's blocks
+    (``FILE``, or ``NAME,NAME=FILE`` for only those controllers; a later item wins).  Relative paths
+    are read under ``base`` (default: the working folder); the latency source is recorded as written."""
+    base = Path(base or ".")
+    doc = merge([load_results(base / p) for p in results], partial=partial)
+    for item in latency or []:
         names, _, path = item.rpartition("=") if "=" in item else ("", "", item)
-        lat_doc = read_json(path, "latency file", BenchError)
+        lat_doc = read_json(base / path, "latency file", BenchError)
         if names:
             lat_doc = dict(lat_doc, controllers={n: b for n, b in lat_doc.get("controllers", {}).items()
                                                  if n in names.split(",")})
         doc = with_latency(doc, lat_doc, str(path))
+    return doc
+
+
+def _cli_merge(args) -> int:
+    doc = merge_files(args.results, args.latency, partial=args.partial)
     write_outputs(doc, args.out)      # --md, --figure: pierflow.viz.outputs.after_command
     return 0

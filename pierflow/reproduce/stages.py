@@ -262,21 +262,29 @@ def latency(root, cfg, names, models: dict, backend: str | None, log) -> dict:
     return run_step(step, work, log)
 
 
+def _from_root(path) -> str:
+    """``path`` relative to the repository root when it lies under it (so a command runs as printed
+    from the root of any clone, and the files it records name no machine's folders), else as it is."""
+    from ..config import REPO_DIR
+    p, root = Path(path).resolve(), REPO_DIR.resolve()
+    return str(p.relative_to(root)) if p.is_relative_to(root) else str(path)
+
+
 def table(root, rows: dict, latency_rec: dict | None, log) -> dict:
     """Table II: the per-controller rows joined, with the latency of one side-by-side run."""
     step = Step(root, "table", {"rows": {n: r["hash"] for n, r in rows.items()},
                                 "latency": latency_rec["hash"] if latency_rec else None})
-    step.command = "bench.merge of the bench-* rows + bench.with_latency of the latency step"
+    from ..config import REPO_DIR
+    files = [_from_root(r["outputs"]["results"]) for r in rows.values()]
+    latency = [_from_root(latency_rec["outputs"]["results"])] if latency_rec else []
+    paths = {"results": step.dir / "benchmark.json", "table": step.dir / "benchmark.md",
+             "figure": step.dir / "success_vs_latency.png"}
+    step.command = (f"python -m pierflow bench-merge {' '.join(files)}" + "".join(f" --latency {p}" for p in latency)
+                    + f" --out {paths['results']} --md {paths['table']} --figure {paths['figure']}")
 
     def work(step):
         from ..eval import bench
-        from ..io import read_json
-        doc = bench.merge([bench.load_results(r["outputs"]["results"]) for r in rows.values()])
-        if latency_rec:
-            lat_path = latency_rec["outputs"]["results"]
-            doc = bench.with_latency(doc, read_json(lat_path, "latency results"), source="latency.json")
-        paths = {"results": step.dir / "benchmark.json", "table": step.dir / "benchmark.md",
-                 "figure": step.dir / "success_vs_latency.png"}
+        doc = bench.merge_files(files, latency, base=REPO_DIR)   # what the recorded bench-merge command does
         write_benchmark(bench.check_results(doc), paths["results"], paths["table"], paths["figure"], log=log)
         return {k: str(v) for k, v in paths.items()}
 
