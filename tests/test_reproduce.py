@@ -59,3 +59,11 @@ def test_the_full_profile_is_the_recipe_of_the_shipped_run(tmp_path):
     for kind in ("pierflow", "pierflow-action-only", "bc", "ddpm"):
         step = stages.train_step(tmp_path, PROFILES["full"], kind, data_hash, "d.npz")
         assert step.hash == steps[f"train-{kind}"]["hash"], kind
+
+
+def test_step_paths_under_the_checkout_are_recorded_from_its_root(tmp_path):
+    """What a step writes into a shipped file or command names no machine's folders (stages._from_root)."""
+    from pierflow.config import REPO_DIR
+    from pierflow.reproduce.stages import _from_root
+    assert _from_root(REPO_DIR / "results" / "reproduce" / "collect-x" / "dataset.npz") == "results/reproduce/collect-x/dataset.npz"
+    assert _from_root(tmp_path / "d.npz") == str(tmp_path / "d.npz")

@@ -98,6 +98,7 @@ def dataset_info(root, data_rec: dict, log, suffix: str = "") -> dict:
         from ..expert.dataset import describe
         from ..io import atomic_write_json
         info = describe(dataset)
+        info["path"] = _from_root(dataset)          # no machine's folders in a shipped file
         info["collect_wall_s"] = data_rec["wall_s"]
         out = step.dir / "expert_dataset.json"
         atomic_write_json(out, info)
