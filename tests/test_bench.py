@@ -183,7 +183,9 @@ def test_scenario_file_and_merge(tmp_path):
         r["controller"] = "goal2"
     m = bench.merge([a, b])
     assert set(m["controllers"]) == {"goal", "goal2"} and len(m["episodes"]) == 10
-    b["scenarios"]["digest"] = "other"
+    b["scenarios"]["digest"] = "other"       # the same cases to 1e-9, drawn on another CPU
+    assert bench.merge([a, b])["scenarios"]["digests"] == sorted([a["scenarios"]["digest"], "other"])
+    b["scenarios"]["digest_1e9"] = "other"
     with pytest.raises(bench.BenchError):
         bench.merge([a, b])
 

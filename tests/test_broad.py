@@ -177,26 +177,13 @@ def test_the_broad_profile_runs_end_to_end_and_ships(tmp_path):
 PAPER_EVAL_ROUNDED = "68e070c6a29dc738"
 
 
-def _rounded(x):
-    if isinstance(x, float):
-        return round(x, 9)
-    if isinstance(x, dict):
-        return {k: _rounded(v) for k, v in x.items()}
-    return [_rounded(v) for v in x] if isinstance(x, list) else x
-
-
 def test_the_paper_family_is_unchanged_by_the_broad_one():
     """The 2000 evaluation cases still draw what the shipped Table II was run on."""
-    import hashlib
-
     from pierflow.config import DATA_DIR
     from pierflow.eval import bench
     from pierflow.eval.stats import machine_info
     scen, source = bench.evaluation_suite(2000, 0, "eval")
-    h = hashlib.sha256()
-    for sc in scen:
-        h.update(json.dumps(_rounded(sc.to_dict()), sort_keys=True).encode())
-    assert h.hexdigest()[:16] == PAPER_EVAL_ROUNDED
+    assert source["digest_1e9"] == bench.ids_digest(scen, 9) == PAPER_EVAL_ROUNDED
     shipped = DATA_DIR / "results" / "benchmark.json"
     if shipped.exists():
         doc = bench.load_results(shipped)

@@ -209,7 +209,8 @@ def merge(docs) -> dict:
     """One ablation document from runs of different groups on the same scenarios (later wins)."""
     if not docs:
         raise PierflowError("ablate merge: nothing to merge")
-    if len({d["scenarios"].get("digest") for d in docs}) != 1:
+    from .bench import same_cases
+    if not same_cases(docs):
         raise PierflowError("ablate merge: the runs used different scenarios")
     out = dict(docs[0])
     for d in docs[1:]:

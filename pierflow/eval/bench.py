@@ -68,12 +68,36 @@ class BenchError(PierflowError):
 # ----------------------------------------------------------------------------------------
 # scenarios
 # ----------------------------------------------------------------------------------------
-def ids_digest(scenarios) -> str:
-    """A short fingerprint of the scenario list (ids and numbers), to check results agree."""
+def ids_digest(scenarios, ndigits: int | None = None) -> str:
+    """A short fingerprint of the scenario list (ids and numbers), to check results agree; with
+    ``ndigits`` every number is rounded first (``digest_1e9``: the last bits of a drawn case differ
+    between CPUs, so two machines' runs of one family agree only to rounding)."""
     h = hashlib.sha256()
     for s in scenarios:
-        h.update(json.dumps(s.to_dict(), sort_keys=True).encode())
+        d = s.to_dict()
+        h.update(json.dumps(d if ndigits is None else _rounded(d, ndigits), sort_keys=True).encode())
     return h.hexdigest()[:16]
+
+
+def _rounded(x, ndigits: int):
+    if isinstance(x, float):
+        return round(x, ndigits)
+    if isinstance(x, dict):
+        return {k: _rounded(v, ndigits) for k, v in x.items()}
+    return [_rounded(v, ndigits) for v in x] if isinstance(x, list) else x
+
+
+def _digests(scen) -> dict:
+    return {"digest": ids_digest(scen), "digest_1e9": ids_digest(scen, 9)}
+
+
+def same_cases(docs) -> bool:
+    """Whether result documents were run on the same cases: one digest, or (runs on two CPUs) one
+    ``digest_1e9``, the cases to 1e-9."""
+    blocks = [d["scenarios"] for d in docs]
+    if len({b.get("digest") for b in blocks}) == 1:
+        return True
+    return all("digest_1e9" in b for b in blocks) and len({b["digest_1e9"] for b in blocks}) == 1
 
 
 def evaluation_suite(episodes: int, seed: int = 0, family: str = "eval"):
@@ -92,7 +116,7 @@ def evaluation_suite(episodes: int, seed: int = 0, family: str = "eval"):
     scen = suite(name, episodes, start=seed)
     return scen, {"source": f"{name} family, indices {seed}..{seed + episodes - 1}", "family": name,
                   "family_version": FAMILY_VERSIONS[family_of(name)],
-                  "start": seed, "count": len(scen), "digest": ids_digest(scen)}
+                  "start": seed, "count": len(scen), **_digests(scen)}
 
 
 def file_suite(path):
@@ -100,7 +124,7 @@ def file_suite(path):
     scen = load_scenarios(path)
     if not scen:
         raise BenchError(f"scenario file {path}: holds no scenarios")
-    return scen, {"source": str(path), "count": len(scen), "digest": ids_digest(scen)}
+    return scen, {"source": str(path), "count": len(scen), **_digests(scen)}
 
 
 def scenario_from_id(sid: str):
@@ -426,10 +450,12 @@ def merge(docs, partial: bool = False) -> dict:
     """
     if not docs:
         raise BenchError("merge: nothing to merge")
-    digests = {d["scenarios"].get("digest") for d in docs}
-    if len(digests) != 1:
+    if not same_cases(docs):
         raise BenchError("merge: the results were run on different scenarios")
     out = json.loads(json.dumps(docs[0]))
+    digests = sorted({d["scenarios"].get("digest") for d in docs})
+    if len(digests) > 1:
+        out["scenarios"]["digests"] = digests       # the same cases to 1e-9, drawn on different CPUs
     for key in ("shard", "shard_count"):
         out["scenarios"].pop(key, None)
     out["controllers"], out["episodes"] = {}, []
