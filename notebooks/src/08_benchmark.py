@@ -359,6 +359,14 @@ viz_gen.draw_corrections(case, driven, labels);
 # int8 it fell to 573 successes.  The relabelled states carry the driver's own yaw rates, which the
 # expert never produces, and the normaliser scales those up.  What the policy visits changes the
 # data in ways the expert's own episodes never did.
+#
+# The broad policy also loses a little on the paper's own cases, whose kind is rare in the broad
+# data.  `reproduce --profile broad --set paper_rollouts=2000` puts the paper's 2000 expert rollouts
+# beside the broad ones (`merge --mixed`) and trains both policies on the union.  Run once under its
+# rule (the record, "The paper's episodes beside the broad ones"), it did better on broad-val
+# (941 successes and 34 collisions against the shipped model's 926 and 46) but stayed 16 successes
+# below the paper-family PIER-Flow on the paper's val cases (974 against 990), mostly by timeouts:
+# more data of the right kind helps the broad family, yet the one network is slower on the narrow one.
 
 # %% [markdown]
 # ### Your own scenario
