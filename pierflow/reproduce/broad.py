@@ -109,15 +109,21 @@ def relabelled(root, cfg, profile, driver_rec, log) -> dict:
 
 def aggregate(root, expert_rec, dagger_rec, log) -> dict:
     """``aggregate-broad``: the expert's episodes and the relabelled ones in one dataset (``merge``)."""
-    parts = [expert_rec["outputs"]["dataset"], dagger_rec["outputs"]["dataset"]]
-    step = Step(root, "aggregate-broad", {"expert": expert_rec["hash"], "dagger": dagger_rec["hash"]})
+    return joined(root, "aggregate-broad", {"expert": expert_rec, "dagger": dagger_rec}, log)
+
+
+def joined(root, name: str, recs: dict, log, mixed: bool = False) -> dict:
+    """The step ``name``: the datasets of ``recs`` (``{role: record}``, in order) joined by ``merge``
+    (``--mixed``: datasets of different families)."""
+    parts = [r["outputs"]["dataset"] for r in recs.values()]
+    step = Step(root, name, {role: r["hash"] for role, r in recs.items()})
     out = step.dir / "dataset.npz"
-    step.command = f"python -m pierflow merge {' '.join(parts)} --out {out}"
+    step.command = f"python -m pierflow merge {' '.join(parts)}{' --mixed' if mixed else ''} --out {out}"
 
     def work(step):
         from ..expert.collect import merge
-        ds = merge(parts, out, command=step.command)
-        log(f"aggregate: {ds.summary()}")
+        ds = merge(parts, out, command=step.command, mixed=mixed)
+        log(f"{name}: {ds.summary()}")
         return {"dataset": str(out), "samples": len(ds), "episodes": ds.n_episodes}
 
     return run_step(step, work, log, need_files=True)
@@ -128,18 +134,8 @@ def mixed(root, cfg, profile, broad_rec, log) -> tuple[dict, dict]:
     The paper's data is the full profile's own ``collect`` step (the same hash for the same count)."""
     paper_cfg = {**cfg, "family": "paper", "rollouts": cfg["paper_rollouts"]}
     records = {"collect": stages.collect(root, paper_cfg, profile, log, need_files=True)[0]}
-    parts = [broad_rec["outputs"]["dataset"], records["collect"]["outputs"]["dataset"]]
-    step = Step(root, "mixed-broad", {"broad": broad_rec["hash"], "paper": records["collect"]["hash"]})
-    out = step.dir / "dataset.npz"
-    step.command = f"python -m pierflow merge {' '.join(parts)} --mixed --out {out}"
-
-    def work(step):
-        from ..expert.collect import merge
-        ds = merge(parts, out, command=step.command, mixed=True)
-        log(f"mixed: {ds.summary()}")
-        return {"dataset": str(out), "samples": len(ds), "episodes": ds.n_episodes}
-
-    records["mixed-broad"] = run_step(step, work, log, need_files=True)
+    records["mixed-broad"] = joined(root, "mixed-broad", {"broad": broad_rec, "paper": records["collect"]}, log,
+                                    mixed=True)
     return records, records["mixed-broad"]
 
 
