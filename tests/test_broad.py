@@ -64,6 +64,19 @@ def test_collect_and_selection_follow_the_family():
         with pytest.raises(CollectError, match="training range only"):
             training_range(bad)
     assert val_range({"family": "broad-train"}) == "broad-val" and val_range({"family": "train"}) == "val"
+    assert val_range({"family": "broad-train", "families": ["broad-train", "train"]}) == "broad-val+val"
+
+
+def test_the_closed_loop_over_two_val_ranges_counts_each():
+    """``closed_loop(family="broad-val+val")``: the cases of each range, the rates over all, each
+    range's success apart (an untrained model: the code path, not a result)."""
+    from pierflow.policies.networks import build_model
+    from pierflow.policies.selection import closed_loop
+    both = closed_loop(build_model("pierflow"), cases=2, family="broad-val+val")
+    one = closed_loop(build_model("pierflow"), cases=2, family="val")
+    assert both["cl_cases"] == 4 and one["cl_cases"] == 2 and "cl_success_val" not in one
+    assert both["cl_success"] == (both["cl_success_broad-val"] + both["cl_success_val"]) / 2
+    assert abs(both["cl_success"] + both["cl_collision"] + both["cl_timeout"] - 1) < 1e-9
 
 
 def test_int8_and_float16_storage_bound_the_weight_change():

@@ -106,6 +106,9 @@ def test_the_broad_profile_with_the_papers_rollouts(tmp_path):
     assert records["train-pierflow-broad"]["config"]["data"] == records["mixed-broad"]["hash"]
     meta = dsmod.load(records["mixed-broad"]["outputs"]["dataset"]).meta
     assert meta["families"] == ["broad-train", "train"] and meta["family"] == "broad-train" and records["mixed-broad"]["outputs"]["episodes"] == 4
+    trained = json.loads((tmp_path / "r").joinpath(records["train-pierflow-broad"]["outputs"]["config"]).read_text())
+    assert records["train-pierflow-broad"]["config"]["closed_loop_family"] == "broad-val+val"
+    assert trained["training"]["selection"]["closed_loop_family"] == "broad-val+val"   # the trainer agrees
     with pytest.raises(PierflowError, match="do not combine"):
         reproduce.run("broad", root=tmp_path / "r", overrides={**over, "dagger": 2}, log=lambda *a: None)
 

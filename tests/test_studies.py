@@ -93,6 +93,7 @@ def test_candidate_spread_and_int8_gap(capsys):
 def test_replays_of_the_shipped_float32_row_repeat(capsys):
     out = _run(capsys, "collisions-replay", SHIPPED, "--controller", "pierflow-fp32").splitlines()
     assert len(out) == 3 and all(line.split()[1:3] == ["collision", "True"] for line in out[1:])
+    assert all(line.split()[-1] == "True" for line in out[1:])     # three obstacles, K = 3: all seen
     out = _run(capsys, "timeouts-replay", SHIPPED, "--controller", "pierflow-fp32")
     assert out.startswith("2 timeouts replayed (2 repeat)")
 

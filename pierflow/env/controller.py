@@ -52,6 +52,13 @@ class View:
     def __len__(self) -> int:
         return len(self.state) if self.batched else 1
 
+    def rows(self, idx) -> "View":
+        """The rows ``idx`` of a batched view, still batched (the obstacles' padding kept)."""
+        t = np.broadcast_to(self.t, (len(self),))[idx]
+        return View(t=t, state=self.state[idx], goal=self.goal[idx], obstacles=self.obstacles[idx],
+                    mask=self.mask[idx], u_prev=self.u_prev[idx], obs=self.obs[idx], threats=self.threats[idx],
+                    episode=None if self.episode is None else np.asarray(self.episode)[idx])
+
     def item(self, i: int) -> "View":
         """The ``i``-th episode of a batched view, as an unbatched view (real obstacles only)."""
         m = self.mask[i]

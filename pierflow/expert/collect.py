@@ -486,8 +486,8 @@ def merge(paths, out, command: str | None = None, mixed: bool = False):
 
     An expert dataset and a driven one (DAgger) of the same family join the same way; ``meta["parts"]``
     says what each part was.  Datasets of different families join only when ``mixed``: ``meta["family"]``
-    stays the first part's (it names the validation range, ``selection.val_range``) and
-    ``meta["families"]`` lists every part's."""
+    stays the first part's and ``meta["families"]`` lists every part's (a model trained on it is
+    selected on each family's validation range, ``selection.val_range``)."""
     if not paths:
         raise CollectError("merge: give at least one shard file")
     parts = [dsmod.load(p) for p in paths]
@@ -542,7 +542,7 @@ def add_cli(sub) -> None:
     m = sub.add_parser("merge", help="join datasets: the shards of `collect --shard i/n`, expert and `dagger` data, or two families (--mixed)")
     m.add_argument("shards", nargs="+")
     m.add_argument("--out", required=True)
-    m.add_argument("--mixed", action="store_true", help="join datasets of different families (the first names the val range)")
+    m.add_argument("--mixed", action="store_true", help="join datasets of different families (a model is then selected on each one's val range)")
     m.set_defaults(func=_cli_merge)
 
 

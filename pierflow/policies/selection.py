@@ -55,22 +55,36 @@ def controller_for(model):
 
 def val_range(meta) -> str:
     """The validation range that belongs to a dataset's training family (``meta["family"]``):
-    ``val`` for the paper's ``train``, ``broad-val`` for ``broad-train``."""
+    ``val`` for the paper's ``train``, ``broad-val`` for ``broad-train``.  A dataset of several
+    families (``merge --mixed``: ``meta["families"]``) is scored on each one's range, joined by
+    ``+`` in the order of its parts (``"broad-val+val"``)."""
     from ..env.scenarios import family_of, split
-    fam = meta.get("family", "train") if isinstance(meta, dict) else "train"
-    return split(family_of(fam), "val") if fam.endswith("train") else "val"
+    if not isinstance(meta, dict):
+        return "val"
+    fams = meta.get("families") or [meta.get("family", "train")]
+    ranges = [split(family_of(f), "val") if f.endswith("train") else "val" for f in fams]
+    return "+".join(dict.fromkeys(ranges))
 
 
 def closed_loop(model, cases: int = 200, start: int = 0, protocol=None, family: str = "val") -> dict:
     """``{"cl_success", "cl_collision", "cl_timeout", "cl_cases"}`` on validation-family cases
-    (``family``: the paper's ``val``, or ``broad-val`` for a model of the broad family)."""
+    (``family``: the paper's ``val``, ``broad-val`` for a model of the broad family, or ranges
+    joined by ``+``: ``cases`` of each, the rates over all of them, and each range's success as
+    ``cl_success_<range>``)."""
     from ..env.scenarios import suite
     from ..env.sim import run_batch
     if cases < 1:
         return {}
+    ranges = family.split("+")
     with torch_threads(None), torch.inference_mode():      # the controller's own count, restored after
-        res = run_batch(suite(family, cases, start, protocol=protocol), controller_for(model), protocol=protocol)
-    n = len(res)
-    rate = {o: sum(r.outcome == o for r in res) / n for o in ("success", "collision", "timeout")}
-    return {"cl_success": rate["success"], "cl_collision": rate["collision"], "cl_timeout": rate["timeout"],
-            "cl_cases": n}
+        res = {r: run_batch(suite(r, cases, start, protocol=protocol), controller_for(model), protocol=protocol)
+               for r in ranges}
+    every = [e for part in res.values() for e in part]
+    n = len(every)
+    rate = {o: sum(r.outcome == o for r in every) / n for o in ("success", "collision", "timeout")}
+    out = {"cl_success": rate["success"], "cl_collision": rate["collision"], "cl_timeout": rate["timeout"],
+           "cl_cases": n}
+    if len(ranges) > 1:
+        out.update({f"cl_success_{r}": sum(e.outcome == "success" for e in part) / len(part)
+                    for r, part in res.items()})
+    return out

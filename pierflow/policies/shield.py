@@ -99,7 +99,7 @@ class Shield(Controller):
             return np.asarray(self.inner.plan_batch(view))
         self.stops += int((~ok).sum())
         if ok.any():
-            chunks[ok] = self.inner.plan_batch(_rows(view, np.flatnonzero(ok)))
+            chunks[ok] = self.inner.plan_batch(view.rows(np.flatnonzero(ok)))
         return chunks
 
     def filter_command(self, state, obstacles, mask, u) -> np.ndarray:
@@ -184,14 +184,6 @@ def _clear_one(state, obstacles, mask, u, margin: float, alpha: float, slack: fl
 
 def _finite_view(view: View) -> bool:
     return bool(np.all(np.isfinite(view.obs)) and np.all(np.isfinite(view.state)))
-
-
-def _rows(view: View, idx) -> View:
-    """The rows ``idx`` of a batched view."""
-    t = np.broadcast_to(view.t, (len(view),))[idx]
-    return View(t=t, state=view.state[idx], goal=view.goal[idx], obstacles=view.obstacles[idx],
-                mask=view.mask[idx], u_prev=view.u_prev[idx], obs=view.obs[idx], threats=view.threats[idx],
-                episode=None if view.episode is None else np.asarray(view.episode)[idx])
 
 
 def wrap(inner: Controller, margin: float = DEFAULTS["margin"], alpha: float = DEFAULTS["alpha"],

@@ -18,7 +18,8 @@ are trained on the union (``train-<model>-broad-dagger``, ``pack-<model>-broad-d
 With ``--set paper_rollouts=N`` the full profile's ``collect`` step (N expert rollouts on the paper's
 ``train`` range; N = 2000 is the very step of the paper's profile) joins the broad rollouts in
 ``mixed-broad`` (``merge --mixed``), and both models are trained on the union
-(``train-<model>-broad-mixed``, ``pack-<model>-broad-mixed``).  It does not combine with ``dagger``.
+(``train-<model>-broad-mixed``, ``pack-<model>-broad-mixed``), each selected by its closed loop on
+the val cases of both families (``broad-val+val``).  It does not combine with ``dagger``.
 
 ``--ship`` copies the broad checkpoints and the table into ``data/`` with the manifest
 ``data/results/reproduce_broad.json``.  The paper's ``full`` profile is untouched by any of it.
@@ -48,9 +49,11 @@ def settings(full: dict, table_rows) -> dict:
 def trained(root, cfg, profile, data_rec, log, tag: str = "") -> tuple[dict, dict]:
     """The broad models, each trained then packed: ``({role: record}, {"<kind>-broad": (checkpoint, hash)})``;
     the roles ``train-<kind>-broad`` and ``pack-<kind>-broad`` are what ``--ship`` copies."""
+    from ..policies.selection import val_range
+    select_on = val_range({"families": ["broad-train", "train"]}) if tag == MIXED_TAG else None
     records, models = {}, {}
     for kind in MODELS:
-        rec = stages.train(root, cfg, profile, kind, data_rec, log, tag)
+        rec = stages.train(root, cfg, profile, kind, data_rec, log, tag, select_on)
         records[f"train-{kind}-broad"] = rec
         packed = pack(root, cfg, kind, rec, log, tag)
         records[f"pack-{kind}-broad"] = packed

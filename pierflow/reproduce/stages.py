@@ -114,11 +114,14 @@ def untrained(root, cfg, kinds) -> bool:
     return any(not train_step(root, cfg, k, data.hash, data.dir / "dataset.npz").done for k in kinds)
 
 
-def train_step(root, cfg, kind: str, data_hash: str, dataset, tag: str = "") -> Step:
-    """The step that trains ``kind`` with its recipe (``_recipe``); ``tag`` ends its name (``-dagger``)."""
+def train_step(root, cfg, kind: str, data_hash: str, dataset, tag: str = "", select_on: str | None = None) -> Step:
+    """The step that trains ``kind`` with its recipe (``_recipe``); ``tag`` ends its name (``-dagger``).
+    ``select_on`` names the closed loop's val ranges when the data holds several families (the
+    trainer reads them from the dataset, ``selection.val_range``); else the profile's family's."""
     recipe, model_kwargs = _recipe(cfg, kind), _model_kwargs(cfg, kind)
     from ..env.scenarios import split
-    fam = {} if _family(cfg) == "paper" else {"closed_loop_family": split(_family(cfg), "val")}
+    select_on = select_on or (None if _family(cfg) == "paper" else split(_family(cfg), "val"))
+    fam = {"closed_loop_family": select_on} if select_on else {}
     step = Step(root, f"train-{kind}{_suffix(cfg)}{tag}", {"kind": kind, "data": data_hash, **recipe, **model_kwargs, **fam})
     step.command = (f"python -m pierflow train --model {kind} --data {dataset} --out {step.dir / kind} "
                     f"--epochs {recipe['epochs']} --batch-size {recipe['batch_size']} --lr {recipe['lr']:g} "
@@ -145,10 +148,10 @@ def _model_kwargs(cfg, kind: str) -> dict:
     return {"tau_zero_frac": cfg["tau_zero_frac"]} if kind.startswith("pierflow") else {}
 
 
-def train(root, cfg, profile, kind: str, data_rec: dict, log, tag: str = "") -> dict:
+def train(root, cfg, profile, kind: str, data_rec: dict, log, tag: str = "", select_on: str | None = None) -> dict:
     """One trained model on the collected dataset (``train_step``)."""
     dataset = data_rec["outputs"]["dataset"]
-    step = train_step(root, cfg, kind, data_rec["hash"], dataset, tag)
+    step = train_step(root, cfg, kind, data_rec["hash"], dataset, tag, select_on)
     out, recipe, model_kwargs = step.dir / kind, _recipe(cfg, kind), _model_kwargs(cfg, kind)
 
     def work(step):

@@ -24,6 +24,20 @@ def _ax(ax=None, equal=True):
     return ax
 
 
+def overlay_histograms(ax, groups: dict, bins, centre: str = "median", unit: str = "", clip=None,
+                       alpha: float = 0.5):
+    """One filled histogram per ``{label: values}`` on shared ``bins``, each labelled with its
+    ``centre`` (``"mean"`` or ``"median"``) and P95 (values clipped to ``clip`` for drawing only)."""
+    for label, v in groups.items():
+        v = np.asarray(v, float).ravel()
+        mid = v.mean() if centre == "mean" else np.median(v)
+        shown = v if clip is None else np.clip(v, *clip)
+        ax.hist(shown, bins=bins, alpha=alpha,
+                label=f"{label}: {centre} {mid:.2f}, P95 {np.percentile(v, 95):.2f}{unit} (n={len(v)})")
+    ax.legend(fontsize=8)
+    return ax
+
+
 def draw_robot(pose, ax=None, color=ROBOT_COLOR, alpha=1.0, label=None):
     """The robot disk with a heading tick at ``pose = [x, y, theta]``."""
     import matplotlib.patches as mp

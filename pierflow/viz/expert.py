@@ -6,7 +6,16 @@ import numpy as np
 from ..config import D_SAFE, DT, R_ROB
 from ..env import scenarios
 from ..env.kinematics import rollout
-from .env import OBST_COLOR, ROBOT_COLOR, _ax, draw_chunk, draw_goal, draw_obstacles, draw_robot
+from .env import (
+    OBST_COLOR,
+    ROBOT_COLOR,
+    _ax,
+    draw_chunk,
+    draw_goal,
+    draw_obstacles,
+    draw_robot,
+    overlay_histograms,
+)
 
 
 # ----------------------------------------------------------------------------------------
@@ -55,14 +64,10 @@ def plot_solve_times(times: dict, ax=None, bins: int = 40):
     ax = _ax(ax, equal=False)
     allv = np.concatenate([np.asarray(v, float) for v in times.values()])
     edges = np.logspace(np.log10(max(allv.min() * 0.8, 1e-2)), np.log10(allv.max() * 1.2), bins)
-    for label, v in times.items():
-        v = np.asarray(v, float)
-        ax.hist(v, bins=edges, alpha=0.5,
-                label=f"{label}: mean {v.mean():.2f}, P95 {np.percentile(v, 95):.2f} ms (n={len(v)})")
+    overlay_histograms(ax, times, edges, centre="mean", unit=" ms")
     ax.set_xscale("log")
     ax.set_xlabel("solve time per control step [ms]")
     ax.set_ylabel("count")
-    ax.legend(fontsize=8)
     return ax
 
 

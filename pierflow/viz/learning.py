@@ -11,7 +11,7 @@ import numpy as np
 
 from ..config import DT, R_ROB, SELECT_MARGIN, E, H
 from ..env.kinematics import rollout
-from .env import _ax, draw_chunk, draw_goal, draw_obstacles, draw_robot
+from .env import _ax, draw_chunk, draw_goal, draw_obstacles, draw_robot, overlay_histograms
 
 CAND_COLORS = ["tab:purple", "tab:orange", "tab:cyan", "tab:olive", "tab:pink", "tab:brown", "tab:gray",
                "tab:green"]
@@ -273,11 +273,8 @@ def spread_histogram(gaps: dict, ax=None):
         _, (ax,) = _fig(size=(6.4, 4.0))
     top = max(float(np.percentile(g, 99)) for g in gaps.values())
     bins = np.linspace(0.0, top, 40)
-    for k, g in gaps.items():
-        ax.hist(np.clip(g, 0, top), bins=bins, alpha=0.55,
-                label=f"k = {k}: median {np.median(g):.2f}, 95th pct {np.percentile(g, 95):.2f}")
+    overlay_histograms(ax, {f"k = {k}": g for k, g in gaps.items()}, bins, clip=(0.0, top), alpha=0.55)
     ax.set_xlabel("largest distance between two of the M candidates (60 entries, m/s and rad/s)")
     ax.set_ylabel("observations")
     ax.set_title("one Euler step lands every latent near the conditional mean")
-    ax.legend(fontsize=8)
     return ax

@@ -45,13 +45,26 @@ def timeouts(argv) -> int:
     return 0
 
 
+def _seen(scenario, row, hit: int) -> bool:
+    """Was obstacle ``hit`` among the K threats of S_t (``observe``) at trajectory ``row``
+    ``[t, x, y, theta, vx, vy, omega]``?  Matched by its body-frame position."""
+    from ...env.observation import observe
+    o = scenario.obstacles_at(row[0])
+    _, threats = observe(row[1:7], scenario.goal, o)
+    c, s = np.cos(row[3]), np.sin(row[3])
+    dx, dy = o[hit, 0] - row[1], o[hit, 1] - row[2]
+    body = np.array([c * dx + s * dy, -s * dx + c * dy])
+    return bool(np.any(np.abs(threats[:, :2] - body).max(-1) < 1e-6))
+
+
 def collisions(argv) -> int:
     """The collisions replayed: does each repeat, the obstacle's bearing (deg, 0 = ahead) and speed,
-    the clearance, and the largest candidate gap over the last five decisions."""
+    the clearance, the largest candidate gap over the last five decisions, and whether the obstacle
+    hit was among the K threats of S_t one step before the contact."""
     args = _parser("collisions-replay", collisions.__doc__).parse_args(argv)
     rows = _rows(args.results, args.controller, "collision")
     scen, res = _rerun(rows, args)
-    print("case outcome repeats obstacles bearing_deg speed_mps clearance_m candidate_gap")
+    print("case outcome repeats obstacles bearing_deg speed_mps clearance_m candidate_gap in_S_t")
     for r, s, e in zip(rows, scen, res):
         tr, o = e.trajectory, s.obstacles_at(e.trajectory[-1, 0])
         hit = int(np.argmin(np.hypot(o[:, 0] - tr[-1, 1], o[:, 1] - tr[-1, 2]) - o[:, 4]))
@@ -61,5 +74,5 @@ def collisions(argv) -> int:
         print(s.id, e.outcome, e.outcome == r["outcome"] and round(e.time_s, 4) == r["time_s"], len(s.obstacles),
               round(float(np.degrees(np.arctan2(rel[1], rel[0]) - tr[-1, 3]) % 360)),
               round(float(np.hypot(*s.obstacles[hit, 2:4])), 2), round(e.min_clearance_m, 4),
-              round(float(max(gaps)), 2) if gaps else "-")
+              round(float(max(gaps)), 2) if gaps else "-", _seen(s, tr[max(len(tr) - 2, 0)], hit))
     return 0
