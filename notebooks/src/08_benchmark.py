@@ -367,6 +367,10 @@ viz_gen.draw_corrections(case, driven, labels);
 # (941 successes and 34 collisions against the shipped model's 926 and 46) but stayed 16 successes
 # below the paper-family PIER-Flow on the paper's val cases (974 against 990), mostly by timeouts:
 # more data of the right kind helps the broad family, yet the one network is slower on the narrow one.
+# With 4000 broad rollouts beside the paper's 2000 ("Both kinds of data at scale") it came closest
+# yet on broad-val, 953 successes and 18 collisions against the expert's 965 and 9, and still 15
+# successes short on the paper's val cases: each doubling of the data has about halved the
+# collisions, but none has reached the expert's.
 
 # %% [markdown]
 # ### Your own scenario
