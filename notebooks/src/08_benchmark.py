@@ -370,7 +370,10 @@ viz_gen.draw_corrections(case, driven, labels);
 # With 4000 broad rollouts beside the paper's 2000 ("Both kinds of data at scale") it came closest
 # yet on broad-val, 953 successes and 18 collisions against the expert's 965 and 9, and still 15
 # successes short on the paper's val cases: each doubling of the data has about halved the
-# collisions, but none has reached the expert's.
+# collisions, but none has reached the expert's.  Twice that again (8000 and 4000), with the
+# checkpoint chosen on the val cases of both families, kept the paper's family (977 against the
+# paper-family PIER-Flow's 983) but chose an early epoch that had not yet learned the broad one
+# (938 successes, 28 collisions): "At scale, selected on both families" in the record.
 
 # %% [markdown]
 # ### Your own scenario
