@@ -109,6 +109,13 @@ def test_the_broad_profile_with_the_papers_rollouts(tmp_path):
     trained = json.loads((tmp_path / "r").joinpath(records["train-pierflow-broad"]["outputs"]["config"]).read_text())
     assert records["train-pierflow-broad"]["config"]["closed_loop_family"] == "broad-val+val"
     assert trained["training"]["selection"]["closed_loop_family"] == "broad-val+val"   # the trainer agrees
+    named = reproduce.run("broad", root=tmp_path / "r", overrides={**over, "select_on": "broad-val"},
+                          log=lambda *a: None, only="train")
+    assert named["train-pierflow-broad"]["config"]["closed_loop_family"] == "broad-val"
+    assert "--closed-loop-family broad-val" in named["train-pierflow-broad"]["command"]
+    assert named["train-pierflow-broad"]["hash"] != records["train-pierflow-broad"]["hash"]
+    with pytest.raises(PierflowError, match="select_on=eval: not a val range"):
+        reproduce.run("broad", root=tmp_path / "r", overrides={**over, "select_on": "eval"}, log=lambda *a: None)
     with pytest.raises(PierflowError, match="do not combine"):
         reproduce.run("broad", root=tmp_path / "r", overrides={**over, "dagger": 2}, log=lambda *a: None)
 

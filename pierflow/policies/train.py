@@ -51,6 +51,7 @@ VAL_NOISE_SEED = 12345  # validation losses use the same noise draws every epoch
 LR_FLOOR = 0.1          # the cosine schedule ends at lr * LR_FLOOR
 DEFAULTS = {"epochs": 20, "batch_size": 256, "lr": 1e-3, "seed": 0}
 SELECT = ("val", "closed-loop")
+VAL_RANGES = ("val", "broad-val")        # the ranges a closed-loop score may run on (never eval cases)
 
 
 class TrainError(PierflowError):
@@ -220,6 +221,7 @@ class Run:
     patience: int | None = None
     ema: float = 0.0
     val_family: str = "val"      # the scenario range of the closed-loop score (the dataset's family)
+    closed_loop_family: str | None = None      # ... named by the caller instead (``--closed-loop-family``)
 
 
 @dataclass
@@ -241,7 +243,7 @@ def _prepare(run: Run, data_path, model_kwargs, init_from, log):
     from . import selection
     ds, run.source, run.dhash = load_data(data_path)
     run.fingerprint = ds_mod.fingerprint(ds)
-    run.val_family = selection.val_range(ds.meta)
+    run.val_family = run.closed_loop_family or selection.val_range(ds.meta)
     train_idx, val_idx = (np.asarray(i) for i in ds_mod.split(ds, val_frac=VAL_FRAC, seed=SPLIT_SEED))
     if len(train_idx) == 0 or len(val_idx) == 0:
         raise TrainError(f"dataset {run.source}: too few episodes for a {1 - VAL_FRAC:.0%}/{VAL_FRAC:.0%} split")
@@ -382,7 +384,8 @@ def _finish(run: Run, out, prog: Progress, wall: float, previous, keep_resume: b
     return wpath
 
 
-def _check_args(kind: str, epochs: int, batch_size: int, lr: float, select: str, ema: float) -> None:
+def _check_args(kind: str, epochs: int, batch_size: int, lr: float, select: str, ema: float,
+                closed_loop_family: str | None = None) -> None:
     if kind not in MODEL_KINDS:
         raise TrainError(f"unknown model {kind!r}; choose from {', '.join(MODEL_KINDS)}")
     if epochs < 1 or batch_size < 1 or not lr > 0:
@@ -391,6 +394,10 @@ def _check_args(kind: str, epochs: int, batch_size: int, lr: float, select: str,
         raise TrainError(f"--select must be one of {', '.join(SELECT)}, got {select!r}")
     if ema and not 0.0 < ema < 1.0:
         raise TrainError(f"--ema must be a decay in (0, 1) (0: no weight average), got {ema:g}")
+    bad = [r for r in (closed_loop_family or "val").split("+") if r not in VAL_RANGES]
+    if bad:
+        raise TrainError(f"--closed-loop-family: {', '.join(map(repr, bad))} is not a val range; use "
+                         f"{' or '.join(VAL_RANGES)}, or several joined by '+'")
 
 
 def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_size: int = DEFAULTS["batch_size"],
@@ -399,7 +406,7 @@ def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_siz
           model_kwargs: dict | None = None, command: str | None = None, log_every: int = 10,
           time_budget_s: float | None = None, init_from=None, select: str | None = None,
           closed_loop_every: int = 0, closed_loop_cases: int = 200, patience: int | None = None,
-          ema: float = 0.0) -> dict:
+          ema: float = 0.0, closed_loop_family: str | None = None) -> dict:
     """Train a ``kind`` model on a dataset and write its best checkpoint to ``out``.
 
     ``data_path`` is a dataset file (or an already loaded dataset object).  ``max_batches``
@@ -409,18 +416,20 @@ def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_siz
     Selection (``select``): ``"val"`` keeps the epoch with the lowest validation ``total``;
     ``"closed-loop"`` (the default for ``ddpm``) the one with the highest closed-loop success on
     ``closed_loop_cases`` validation-family cases, run every ``closed_loop_every`` epochs
-    (``pierflow.policies.selection``; never evaluation cases).  ``patience`` stops after that many
+    (``pierflow.policies.selection``; never evaluation cases), the val range of the dataset's family
+    unless ``closed_loop_family`` names others (``"broad-val"``, ``"broad-val+val"``).  ``patience`` stops after that many
     epochs without a better score.  ``ema`` in (0, 1) scores and keeps an exponential moving average
     of the weights with that decay (``pierflow.policies.ema``; 0: the weights themselves).
     Returns a summary dict (``checkpoint``, ``epochs``, ``best_epoch``, ``history``,
     ``final_val``, ``wall_s``, ``seconds_per_epoch``, ...).
     """
     select = select or ("closed-loop" if kind == "ddpm" and closed_loop_every else "val")
-    _check_args(kind, epochs, batch_size, lr, select, ema)
+    _check_args(kind, epochs, batch_size, lr, select, ema, closed_loop_family)
     log = log or (lambda *a, **k: None)
     run = Run(kind, epochs, batch_size, lr, seed, resolve_device(device), max_batches=max_batches,
               command=command, select=select, closed_loop_every=int(closed_loop_every or 0),
-              closed_loop_cases=int(closed_loop_cases), patience=patience, ema=float(ema or 0.0))
+              closed_loop_cases=int(closed_loop_cases), patience=patience, ema=float(ema or 0.0),
+              closed_loop_family=closed_loop_family)
     t_start = time.perf_counter()
     model, (tr_obs, tr_act, va_obs, va_act), previous = _prepare(run, data_path, model_kwargs, init_from, log)
     opt = torch.optim.Adam(model.parameters(), lr=lr)
@@ -564,6 +573,8 @@ def add_cli(sub) -> None:
     p.add_argument("--closed-loop-every", type=int, default=0,
                    help="run the closed-loop score on validation-family cases every N epochs (0: never)")
     p.add_argument("--closed-loop-cases", type=int, default=200, help="validation-family cases of that score")
+    p.add_argument("--closed-loop-family", default=None,
+                   help="the val range(s) of that score, e.g. broad-val or broad-val+val (default: the dataset's)")
     p.add_argument("--tau-zero-frac", type=float, default=None,
                    help="PIER-Flow only: share of each batch trained at flow time tau = 0, the one k = 1 queries "
                         "(default 0: tau ~ U(0, 1))")
@@ -588,6 +599,8 @@ def _command_line(args, data) -> str:
         cmd += f" --select {args.select}"
     if args.closed_loop_every:
         cmd += f" --closed-loop-every {args.closed_loop_every} --closed-loop-cases {args.closed_loop_cases}"
+    if args.closed_loop_family:
+        cmd += f" --closed-loop-family {args.closed_loop_family}"
     if args.patience:
         cmd += f" --patience {args.patience}"
     if args.tau_zero_frac is not None:
@@ -619,6 +632,7 @@ def _cli(args) -> int:
                     time_budget_s=args.time_budget_min * 60 if args.time_budget_min else None,
                     init_from=args.init_from, select=args.select, closed_loop_every=args.closed_loop_every,
                     closed_loop_cases=args.closed_loop_cases, patience=args.patience, ema=args.ema,
+                    closed_loop_family=args.closed_loop_family,
                     model_kwargs=_model_kwargs(args), command=_command_line(args, data))
     fv = summary["final_val"] or {}
     print(f"{args.model}: {summary['epochs']} epochs in {summary['wall_s']:.0f} s "

@@ -19,7 +19,8 @@ With ``--set paper_rollouts=N`` the full profile's ``collect`` step (N expert ro
 ``train`` range; N = 2000 is the very step of the paper's profile) joins the broad rollouts in
 ``mixed-broad`` (``merge --mixed``), and both models are trained on the union
 (``train-<model>-broad-mixed``, ``pack-<model>-broad-mixed``), each selected by its closed loop on
-the val cases of both families (``broad-val+val``).  It does not combine with ``dagger``.
+the val cases of both families (``broad-val+val``; ``--set select_on=broad-val`` names the range
+instead, as for any variant).  It does not combine with ``dagger``.
 
 ``--ship`` copies the broad checkpoints and the table into ``data/`` with the manifest
 ``data/results/reproduce_broad.json``.  The paper's ``full`` profile is untouched by any of it.
@@ -43,14 +44,15 @@ def settings(full: dict, table_rows) -> dict:
             "closed_loop_every", "closed_loop_cases", "patience", "tau_zero_frac", "ema", "workers", "protocol")
     return {"family": "broad", "rollouts": 2000, **{k: full[k] for k in keep},
             "controllers": [*table_rows, *BROAD_ROWS], "families": list(FAMILIES), "episodes": 1000,
-            "eval_seed": 0, "storage": STORAGE, "dagger": 0, "dagger_seed": 1, "paper_rollouts": 0}
+            "eval_seed": 0, "storage": STORAGE, "dagger": 0, "dagger_seed": 1, "paper_rollouts": 0,
+            "select_on": ""}
 
 
 def trained(root, cfg, profile, data_rec, log, tag: str = "") -> tuple[dict, dict]:
     """The broad models, each trained then packed: ``({role: record}, {"<kind>-broad": (checkpoint, hash)})``;
     the roles ``train-<kind>-broad`` and ``pack-<kind>-broad`` are what ``--ship`` copies."""
     from ..policies.selection import val_range
-    select_on = val_range({"families": ["broad-train", "train"]}) if tag == MIXED_TAG else None
+    select_on = cfg["select_on"] or (val_range({"families": ["broad-train", "train"]}) if tag == MIXED_TAG else None)
     records, models = {}, {}
     for kind in MODELS:
         rec = stages.train(root, cfg, profile, kind, data_rec, log, tag, select_on)
@@ -183,6 +185,10 @@ def run(root, cfg, profile, log, only=None) -> dict:
     records, tag = {}, ""
     if cfg["dagger"] and cfg["paper_rollouts"]:
         raise ReproduceError("--set dagger and --set paper_rollouts do not combine: set one of them")
+    from ..policies.train import VAL_RANGES
+    if any(r not in VAL_RANGES for r in cfg["select_on"].split("+")) and cfg["select_on"]:
+        raise ReproduceError(f"--set select_on={cfg['select_on']}: not a val range; use "
+                             f"{' or '.join(VAL_RANGES)}, or both joined by '+'")
     need = bool(cfg["dagger"] or cfg["paper_rollouts"]) or stages.untrained(root, cfg, MODELS)
     records["collect-broad"], _ = stages.collect(root, cfg, profile, log, need_files=need)
     records["dataset-info-broad"] = stages.dataset_info(root, records["collect-broad"], log, suffix="-broad")

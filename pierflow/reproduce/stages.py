@@ -120,6 +120,7 @@ def train_step(root, cfg, kind: str, data_hash: str, dataset, tag: str = "", sel
     trainer reads them from the dataset, ``selection.val_range``); else the profile's family's."""
     recipe, model_kwargs = _recipe(cfg, kind), _model_kwargs(cfg, kind)
     from ..env.scenarios import split
+    named = f" --closed-loop-family {select_on}" if select_on else ""
     select_on = select_on or (None if _family(cfg) == "paper" else split(_family(cfg), "val"))
     fam = {"closed_loop_family": select_on} if select_on else {}
     step = Step(root, f"train-{kind}{_suffix(cfg)}{tag}", {"kind": kind, "data": data_hash, **recipe, **model_kwargs, **fam})
@@ -129,7 +130,8 @@ def train_step(root, cfg, kind: str, data_hash: str, dataset, tag: str = "", sel
                     f"--closed-loop-cases {recipe['closed_loop_cases']} --no-progress"
                     + (f" --patience {recipe['patience']}" if recipe["patience"] else "")
                     + (f" --tau-zero-frac {model_kwargs['tau_zero_frac']:g}" if model_kwargs else "")
-                    + (f" --ema {recipe['ema']:g}" if recipe.get("ema") else ""))
+                    + (f" --ema {recipe['ema']:g}" if recipe.get("ema") else "")
+                    + named)
     return step
 
 
@@ -159,7 +161,8 @@ def train(root, cfg, profile, kind: str, data_rec: dict, log, tag: str = "", sel
         from ..policies.train import train as run_train
         summary = run_train(kind, dataset, out, resume=resume_paths(out)[1].exists(),
                             command=f"pierflow reproduce --profile {profile}", log=log, progress=False,
-                            model_kwargs=model_kwargs, **recipe)
+                            model_kwargs=model_kwargs, closed_loop_family=step.config.get("closed_loop_family"),
+                            **recipe)
         return {"checkpoint": str(out), **_ckpt_files(out), "best_val": summary.get("best_val"),
                 "best_epoch": summary.get("best_epoch"), "epochs": summary.get("epochs"),
                 "seconds_per_epoch": summary.get("seconds_per_epoch"),
