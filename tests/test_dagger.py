@@ -113,6 +113,8 @@ def test_the_broad_profile_with_the_papers_rollouts(tmp_path):
                           log=lambda *a: None, only="train")
     assert named["train-pierflow-broad"]["config"]["closed_loop_family"] == "broad-val"
     assert "--closed-loop-family broad-val" in named["train-pierflow-broad"]["command"]
+    kept = json.loads((tmp_path / "r").joinpath(named["train-pierflow-broad"]["outputs"]["config"]).read_text())
+    assert kept["training"]["selection"]["closed_loop_family"] == "broad-val"      # the trainer was told
     assert named["train-pierflow-broad"]["hash"] != records["train-pierflow-broad"]["hash"]
     with pytest.raises(PierflowError, match="select_on=eval: not a val range"):
         reproduce.run("broad", root=tmp_path / "r", overrides={**over, "select_on": "eval"}, log=lambda *a: None)
