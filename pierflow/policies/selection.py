@@ -66,6 +66,18 @@ def val_range(meta) -> str:
     return "+".join(dict.fromkeys(ranges))
 
 
+def val_ranges() -> tuple[str, ...]:
+    """Every family's validation range (``val``, ``broad-val``)."""
+    from ..env.scenarios import FAMILY_VERSIONS, split
+    return tuple(split(f, "val") for f in FAMILY_VERSIONS)
+
+
+def bad_val_ranges(spec: str) -> list[str]:
+    """The parts of ``spec`` (ranges joined by ``+``) that are not validation ranges: a closed-loop
+    score never runs on training or evaluation cases."""
+    return [r for r in spec.split("+") if r not in val_ranges()]
+
+
 def closed_loop(model, cases: int = 200, start: int = 0, protocol=None, family: str = "val") -> dict:
     """``{"cl_success", "cl_collision", "cl_timeout", "cl_cases"}`` on validation-family cases
     (``family``: the paper's ``val``, ``broad-val`` for a model of the broad family, or ranges

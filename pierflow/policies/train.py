@@ -51,7 +51,6 @@ VAL_NOISE_SEED = 12345  # validation losses use the same noise draws every epoch
 LR_FLOOR = 0.1          # the cosine schedule ends at lr * LR_FLOOR
 DEFAULTS = {"epochs": 20, "batch_size": 256, "lr": 1e-3, "seed": 0}
 SELECT = ("val", "closed-loop")
-VAL_RANGES = ("val", "broad-val")        # the ranges a closed-loop score may run on (never eval cases)
 
 
 class TrainError(PierflowError):
@@ -220,8 +219,7 @@ class Run:
     closed_loop_cases: int = 0
     patience: int | None = None
     ema: float = 0.0
-    val_family: str = "val"      # the scenario range of the closed-loop score (the dataset's family)
-    closed_loop_family: str | None = None      # ... named by the caller instead (``--closed-loop-family``)
+    val_family: str | None = None    # the closed loop's val range(s): named (``--closed-loop-family``), else the data's
 
 
 @dataclass
@@ -243,7 +241,7 @@ def _prepare(run: Run, data_path, model_kwargs, init_from, log):
     from . import selection
     ds, run.source, run.dhash = load_data(data_path)
     run.fingerprint = ds_mod.fingerprint(ds)
-    run.val_family = run.closed_loop_family or selection.val_range(ds.meta)
+    run.val_family = run.val_family or selection.val_range(ds.meta)
     train_idx, val_idx = (np.asarray(i) for i in ds_mod.split(ds, val_frac=VAL_FRAC, seed=SPLIT_SEED))
     if len(train_idx) == 0 or len(val_idx) == 0:
         raise TrainError(f"dataset {run.source}: too few episodes for a {1 - VAL_FRAC:.0%}/{VAL_FRAC:.0%} split")
@@ -394,10 +392,11 @@ def _check_args(kind: str, epochs: int, batch_size: int, lr: float, select: str,
         raise TrainError(f"--select must be one of {', '.join(SELECT)}, got {select!r}")
     if ema and not 0.0 < ema < 1.0:
         raise TrainError(f"--ema must be a decay in (0, 1) (0: no weight average), got {ema:g}")
-    bad = [r for r in (closed_loop_family or "val").split("+") if r not in VAL_RANGES]
+    from .selection import bad_val_ranges, val_ranges
+    bad = bad_val_ranges(closed_loop_family or "val")
     if bad:
         raise TrainError(f"--closed-loop-family: {', '.join(map(repr, bad))} is not a val range; use "
-                         f"{' or '.join(VAL_RANGES)}, or several joined by '+'")
+                         f"{' or '.join(val_ranges())}, or several joined by '+'")
 
 
 def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_size: int = DEFAULTS["batch_size"],
@@ -429,7 +428,7 @@ def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_siz
     run = Run(kind, epochs, batch_size, lr, seed, resolve_device(device), max_batches=max_batches,
               command=command, select=select, closed_loop_every=int(closed_loop_every or 0),
               closed_loop_cases=int(closed_loop_cases), patience=patience, ema=float(ema or 0.0),
-              closed_loop_family=closed_loop_family)
+              val_family=closed_loop_family)
     t_start = time.perf_counter()
     model, (tr_obs, tr_act, va_obs, va_act), previous = _prepare(run, data_path, model_kwargs, init_from, log)
     opt = torch.optim.Adam(model.parameters(), lr=lr)

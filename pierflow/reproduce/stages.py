@@ -116,8 +116,8 @@ def untrained(root, cfg, kinds) -> bool:
 
 def train_step(root, cfg, kind: str, data_hash: str, dataset, tag: str = "", select_on: str | None = None) -> Step:
     """The step that trains ``kind`` with its recipe (``_recipe``); ``tag`` ends its name (``-dagger``).
-    ``select_on`` names the closed loop's val ranges when the data holds several families (the
-    trainer reads them from the dataset, ``selection.val_range``); else the profile's family's."""
+    ``select_on`` names the closed loop's val ranges (``train --closed-loop-family``); without it,
+    the profile's family's (the range the trainer would read from the data, ``selection.val_range``)."""
     recipe, model_kwargs = _recipe(cfg, kind), _model_kwargs(cfg, kind)
     from ..env.scenarios import split
     named = f" --closed-loop-family {select_on}" if select_on else ""
