@@ -153,3 +153,16 @@ def test_shipped_sample_dataset():
     assert dataset.SAMPLE.stat().st_size <= 5 * 2**20
     d = dataset.load(dataset.SAMPLE)
     assert d.n_episodes >= 50 and d.meta["kind"] == "expert"
+
+
+def test_narrow_features_name_the_experts_constant_yaw_rate():
+    """The expert never turns: ``omega`` and ``u_w(t-1)`` have std 0; a driver's small yaw rates
+    show up below the floor with their std (the DAgger aggregate's 0.0123 / 0.0223)."""
+    from pierflow.env.observation import FEATURE_NAMES
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(500, len(FEATURE_NAMES)))
+    obs[:, 5] = 0.0
+    obs[:, -1] = 0.02 * rng.normal(size=500)
+    got = dataset.narrow_features(obs)
+    assert set(got) == {"omega", "u_w(t-1)"} and got["omega"] == 0.0 and 0.01 < got["u_w(t-1)"] < 0.03
+    assert dataset.narrow_features(obs, floor=0.01) == {"omega": 0.0}

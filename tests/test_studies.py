@@ -85,7 +85,8 @@ def test_candidate_spread_and_int8_gap(capsys):
     out = _run(capsys, "candidate-spread")
     med, p95, mx = (float(x) for x in re.search(r"median ([\d.]+)\s+P95 ([\d.]+)\s+max ([\d.]+)", out).groups())
     assert "(200 observations)" in out and 0 < med <= p95 <= mx
-    out = _run(capsys, "int8-gap")
+    out = _run(capsys, "int8-gap", "--limit", "50")
+    assert "(50 observations)" in out
     mean, p99, mx = (float(x) for x in re.search(r"mean ([\d.]+)\s+P99 ([\d.]+)\s+max ([\d.]+)", out).groups())
     assert 0 < mean <= mx and p99 <= mx < 0.25          # the tolerance of tests/test_export.py
 

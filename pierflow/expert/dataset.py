@@ -275,7 +275,16 @@ def describe(path) -> dict:
             "steps_per_episode": {"mean": round(float(lengths.mean()), 2), "min": int(lengths.min()),
                                   "max": int(lengths.max())},
             "paper": dict(PAPER_COUNTS, steps_per_episode=round(PAPER_COUNTS["samples"] / PAPER_COUNTS["rollouts"], 2)),
-            **{k: meta[k] for k in keep if k in meta}}
+            "narrow_features": narrow_features(ds.obs), **{k: meta[k] for k in keep if k in meta}}
+
+
+def narrow_features(obs, floor: float = 0.05) -> dict:
+    """``{feature name: std}`` of the observation features (Eq. 3) whose std is below ``floor``: those
+    the trainer's normaliser keeps at unit scale when constant (``train.fit_normalizer``) and divides
+    by a small std otherwise (the expert's ``omega``, constant 0, is one)."""
+    from ..env.observation import FEATURE_NAMES
+    std = np.asarray(obs, dtype=np.float64).std(0)
+    return {FEATURE_NAMES[i]: round(float(std[i]), 4) for i in np.flatnonzero(std < floor)}
 
 
 def add_cli(sub) -> None:

@@ -45,13 +45,14 @@ def _parser(name, doc):
     p = argparse.ArgumentParser(prog=f"python -m pierflow study {name}", description=doc)
     p.add_argument("checkpoints", nargs="*", help="PIER-Flow checkpoints (default: the shipped one)")
     p.add_argument("--data", default=str(SAMPLE), help="the observations' dataset")
+    p.add_argument("--limit", type=int, default=None, help="its first N observations only (default: all)")
     return p
 
 
 def main(argv) -> int:
     """Candidate spread: median, P95 and max over observations of the gap between the M = 2 candidates."""
     args = _parser("candidate-spread", main.__doc__).parse_args(argv)
-    obs = observations(args.data)
+    obs = observations(args.data, args.limit)
     for ck in args.checkpoints or [None]:
         gap = candidate_gap(ck, obs)
         print(f"{ck or 'data/checkpoints/pierflow'} ({len(obs)} observations): median {np.median(gap):.4f}  "
@@ -62,7 +63,7 @@ def main(argv) -> int:
 def int8(argv) -> int:
     """int8 against float32: the candidates' largest difference per observation (mean, P99, max)."""
     args = _parser("int8-gap", int8.__doc__).parse_args(argv)
-    obs = observations(args.data)
+    obs = observations(args.data, args.limit)
     for ck in args.checkpoints or [None]:
         e, mag = backend_gap(ck, obs)
         print(f"{ck or 'data/checkpoints/pierflow'} ({len(obs)} observations): mean {e.mean():.4f}  "
