@@ -369,11 +369,14 @@ viz_gen.draw_corrections(case, driven, labels);
 # more data of the right kind helps the broad family, yet the one network is slower on the narrow one.
 # With 4000 broad rollouts beside the paper's 2000 ("Both kinds of data at scale") it came closest
 # yet on broad-val, 953 successes and 18 collisions against the expert's 965 and 9, and still 15
-# successes short on the paper's val cases: each doubling of the data has about halved the
-# collisions, but none has reached the expert's.  Twice that again (8000 and 4000), with the
+# successes short on the paper's val cases.  Twice that again (8000 and 4000), with the
 # checkpoint chosen on the val cases of both families, kept the paper's family (977 against the
 # paper-family PIER-Flow's 983) but chose an early epoch that had not yet learned the broad one
-# (938 successes, 28 collisions): "At scale, selected on both families" in the record.
+# (938 successes, 28 collisions): "At scale, selected on both families" in the record.  Chosen on
+# broad-val alone, the same run kept a later epoch and still did no better than half its data:
+# 947 successes and 23 collisions, the paper's cases kept (975).  The collisions fell from 46 to
+# about 20 as the data grew four-fold and then stopped falling; every one is a graze of at most
+# 2.4 cm, most in scenes of five or six obstacles ("At scale, selected on the broad family").
 
 # %% [markdown]
 # ### Your own scenario
