@@ -87,6 +87,9 @@ def test_candidate_spread_and_int8_gap(capsys):
     assert "(200 observations)" in out and 0 < med <= p95 <= mx
     out = _run(capsys, "int8-gap", "--limit", "50")
     assert "(50 observations)" in out
+    with pytest.raises(SystemExit):
+        main(["study", "int8-gap", "--limit", "0"])
+    assert "--limit must be a whole number of at least 1, got '0'" in capsys.readouterr().err
     mean, p99, mx = (float(x) for x in re.search(r"mean ([\d.]+)\s+P99 ([\d.]+)\s+max ([\d.]+)", out).groups())
     assert 0 < mean <= mx and p99 <= mx < 0.25          # the tolerance of tests/test_export.py
 

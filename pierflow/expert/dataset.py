@@ -266,7 +266,8 @@ PAPER_COUNTS = {"rollouts": 2000, "samples": 166_599}
 
 
 def describe(path) -> dict:
-    """Counts, content hash, protocol and collection record of a dataset, beside the paper's."""
+    """Counts, content hash, protocol and collection record of a dataset, beside the paper's, and its
+    narrow features (``narrow_features``)."""
     ds = load(path)
     lengths = np.diff(np.concatenate([[0], ds.episode_ends]))
     meta = ds.meta if isinstance(ds.meta, dict) else {}

@@ -41,11 +41,18 @@ def backend_gap(checkpoint, obs) -> tuple[np.ndarray, np.ndarray]:
     return _per_obs_max(got - ref), _per_obs_max(ref)
 
 
+def _positive(text: str) -> int:
+    n = int(text) if text.lstrip("-").isdigit() else 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"--limit must be a whole number of at least 1, got {text!r}")
+    return n
+
+
 def _parser(name, doc):
     p = argparse.ArgumentParser(prog=f"python -m pierflow study {name}", description=doc)
     p.add_argument("checkpoints", nargs="*", help="PIER-Flow checkpoints (default: the shipped one)")
     p.add_argument("--data", default=str(SAMPLE), help="the observations' dataset")
-    p.add_argument("--limit", type=int, default=None, help="its first N observations only (default: all)")
+    p.add_argument("--limit", type=_positive, default=None, help="its first N observations only (default: all)")
     return p
 
 
