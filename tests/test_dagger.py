@@ -116,7 +116,7 @@ def test_the_broad_profile_with_the_papers_rollouts(tmp_path):
     kept = json.loads((tmp_path / "r").joinpath(named["train-pierflow-broad"]["outputs"]["config"]).read_text())
     assert kept["training"]["selection"]["closed_loop_family"] == "broad-val"      # the trainer was told
     assert named["train-pierflow-broad"]["hash"] != records["train-pierflow-broad"]["hash"]
-    with pytest.raises(PierflowError, match="select_on=eval: not a val range"):
+    with pytest.raises(PierflowError, match="select_on=eval: 'eval' is not a val range; use val or broad-val"):
         reproduce.run("broad", root=tmp_path / "r", overrides={**over, "select_on": "eval"}, log=lambda *a: None)
     with pytest.raises(PierflowError, match="do not combine"):
         reproduce.run("broad", root=tmp_path / "r", overrides={**over, "dagger": 2}, log=lambda *a: None)

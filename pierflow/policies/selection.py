@@ -72,10 +72,15 @@ def val_ranges() -> tuple[str, ...]:
     return tuple(split(f, "val") for f in FAMILY_VERSIONS)
 
 
-def bad_val_ranges(spec: str) -> list[str]:
-    """The parts of ``spec`` (ranges joined by ``+``) that are not validation ranges: a closed-loop
-    score never runs on training or evaluation cases."""
-    return [r for r in spec.split("+") if r not in val_ranges()]
+def val_ranges_problem(spec: str) -> str:
+    """What is wrong with ``spec`` (ranges joined by ``+``) as the closed loop's ranges: the parts
+    that are not validation ranges, since a closed-loop score never runs on training or evaluation
+    cases; ``""`` when every part is one."""
+    bad = [r for r in spec.split("+") if r not in val_ranges()]
+    if not bad:
+        return ""
+    return (f"{', '.join(map(repr, bad))} is not a val range; use {' or '.join(val_ranges())}, "
+            f"or several joined by '+'")
 
 
 def closed_loop(model, cases: int = 200, start: int = 0, protocol=None, family: str = "val") -> dict:

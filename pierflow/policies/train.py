@@ -392,11 +392,10 @@ def _check_args(kind: str, epochs: int, batch_size: int, lr: float, select: str,
         raise TrainError(f"--select must be one of {', '.join(SELECT)}, got {select!r}")
     if ema and not 0.0 < ema < 1.0:
         raise TrainError(f"--ema must be a decay in (0, 1) (0: no weight average), got {ema:g}")
-    from .selection import bad_val_ranges, val_ranges
-    bad = bad_val_ranges(closed_loop_family or "val")
-    if bad:
-        raise TrainError(f"--closed-loop-family: {', '.join(map(repr, bad))} is not a val range; use "
-                         f"{' or '.join(val_ranges())}, or several joined by '+'")
+    from .selection import val_ranges_problem
+    problem = val_ranges_problem(closed_loop_family or "val")
+    if problem:
+        raise TrainError(f"--closed-loop-family: {problem}")
 
 
 def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_size: int = DEFAULTS["batch_size"],

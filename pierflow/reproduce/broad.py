@@ -185,10 +185,10 @@ def run(root, cfg, profile, log, only=None) -> dict:
     records, tag = {}, ""
     if cfg["dagger"] and cfg["paper_rollouts"]:
         raise ReproduceError("--set dagger and --set paper_rollouts do not combine: set one of them")
-    from ..policies.selection import bad_val_ranges, val_ranges
-    if cfg["select_on"] and bad_val_ranges(cfg["select_on"]):
-        raise ReproduceError(f"--set select_on={cfg['select_on']}: not a val range; use "
-                             f"{' or '.join(val_ranges())}, or both joined by '+'")
+    from ..policies.selection import val_ranges_problem
+    problem = cfg["select_on"] and val_ranges_problem(cfg["select_on"])
+    if problem:
+        raise ReproduceError(f"--set select_on={cfg['select_on']}: {problem}")
     need = bool(cfg["dagger"] or cfg["paper_rollouts"]) or stages.untrained(root, cfg, MODELS)
     records["collect-broad"], _ = stages.collect(root, cfg, profile, log, need_files=need)
     records["dataset-info-broad"] = stages.dataset_info(root, records["collect-broad"], log, suffix="-broad")

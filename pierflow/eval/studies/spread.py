@@ -42,7 +42,10 @@ def backend_gap(checkpoint, obs) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _positive(text: str) -> int:
-    n = int(text) if text.lstrip("-").isdigit() else 0
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
     if n < 1:
         raise argparse.ArgumentTypeError(f"--limit must be a whole number of at least 1, got {text!r}")
     return n
