@@ -181,6 +181,19 @@ def test_the_settings_study_and_the_chapter_table_run(tmp_path, capsys):
     assert "PIER-Flow + safety filter" in capsys.readouterr().out
 
 
+def test_the_mean_collapse_study_names_the_broad_policies_and_refuses_eval_cases(capsys):
+    import pytest
+    from pierflow.eval import studies
+    from pierflow.eval.studies.mean_collapse import VARIANTS, broad_rows
+    names = [name for _, name, _ in broad_rows()]
+    assert names == ["pierflow-broad", "pierflow-broad", "pierflow-broad", "bc-broad",
+                     "pierflow-broad-shielded", "bc-broad-shielded"]
+    assert [kw for *_, kw in broad_rows()] == [kw for *_, kw in VARIANTS]
+    with pytest.raises(SystemExit):
+        studies.run_study("mean-collapse", ["--family", "broad-eval"])
+    assert "--family 'broad-eval': the study reads val cases only" in capsys.readouterr().err
+
+
 def test_the_int8_batch_study_finds_batches_equal_to_single_calls(capsys):
     from pierflow.eval import studies
     from pierflow.eval.studies.int8_batch import compare

@@ -23,6 +23,14 @@ VARIANTS = (("M = 2, k = 1 (the paper's)", "pierflow", {}),
             ("BC-MLP + safety filter", "bc-shielded", {}))
 
 
+def broad_rows(rows=VARIANTS) -> tuple:
+    """The same variants with the policies trained on the broad family (``pierflow-broad``, ``bc-broad``)."""
+    def rename(name):
+        base, shielded = (name[:-len("-shielded")], "-shielded") if name.endswith("-shielded") else (name, "")
+        return f"{base}-broad{shielded}"
+    return tuple((label, rename(name), kw) for label, name, kw in rows)
+
+
 def spread(obs, M: int = 8, steps=(1, 10), checkpoint=None) -> dict:
     """``{k: (n,) array}``: per observation, the largest L2 distance (over the 60 chunk entries,
     in m/s and rad/s) between two of the M candidates integrated with ``k`` Euler steps."""
@@ -68,9 +76,13 @@ def main(argv=()) -> int:
     p = argparse.ArgumentParser(prog="python -m pierflow study mean-collapse", description=main.__doc__)
     p.add_argument("--episodes", type=int, default=quick_or(1000, 6))
     p.add_argument("--seed", type=int, default=9000, help="first val-family index")
+    p.add_argument("--family", default="val", help="the val family of the cases: val (default) or broad-val")
+    p.add_argument("--broad", action="store_true", help="the policies trained on the broad family")
     p.add_argument("--out", help="also write the markdown table here")
     args = p.parse_args(list(argv))
-    rows = variants(args.episodes, args.seed)
+    if args.family not in ("val", "broad-val"):
+        p.error(f"--family {args.family!r}: the study reads val cases only; use val or broad-val")
+    rows = variants(args.episodes, args.seed, args.family, broad_rows() if args.broad else VARIANTS)
     text = markdown(rows)
     print(text)
     if args.out:
