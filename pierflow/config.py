@@ -37,6 +37,8 @@ F_PLAN = 10          # perception / planning rate [Hz]
 F_CTRL = 20          # chassis control rate [Hz]
 E = F_CTRL // F_PLAN # commands executed per chunk before replanning
 M = 2                # parallel latent candidates
+M_BROAD = 8          # pierflow-broad's candidates, chosen on broad-val (book/trials.md, "How many candidates
+                     # the broad policy draws"); the paper family's policy keeps the paper's M = 2
 SELECT_MARGIN = D_SAFE  # inflated safety margin used by the feasibility selector [m]
 
 # --- observation dummies (our choice, documented in pierflow.env.observation) ------------------

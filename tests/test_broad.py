@@ -214,3 +214,18 @@ def test_the_shipped_broad_files_match_their_manifest():
     assert manifest.check(manifest.MANIFEST_BROAD) == []
     steps = {s["step"] for s in json.loads(manifest.MANIFEST_BROAD.read_text())["steps"]}
     assert {"collect-broad", "train-pierflow-broad", "pack-bc-broad", "generalisation"} <= steps
+
+
+def test_the_broad_policy_draws_its_own_number_of_candidates():
+    """pierflow-broad draws M_BROAD candidates (chosen on broad-val); the paper family's keeps M = 2."""
+    from pierflow.config import M, M_BROAD
+    from pierflow.registry import load_controller
+    from pierflow.reproduce.stages import _candidates_config
+    assert (M, M_BROAD) == (2, 8)
+    broad = load_controller("pierflow-broad", backend="torch")
+    assert broad.M == M_BROAD and broad.bank_np.shape[0] == M_BROAD
+    assert load_controller("pierflow-broad", M=2, backend="torch").M == 2
+    assert load_controller("pierflow-broad-shielded", backend="torch").inner.M == M_BROAD
+    assert load_controller("pierflow", backend="torch").M == M
+    assert _candidates_config("pierflow-broad-shielded") == _candidates_config("pierflow-broad") == {"M": M_BROAD}
+    assert _candidates_config("pierflow") == _candidates_config("bc-broad") == {}

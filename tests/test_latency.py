@@ -64,6 +64,17 @@ def test_cli_writes_the_latency_document(monkeypatch, tmp_path):
     assert cli.main(["latency", "--controllers", "bogus", "--queries", "5", "--out", str(out)]) == 2
 
 
+def test_cli_passes_options_to_the_controller_and_records_them(tmp_path, capsys):
+    out = tmp_path / "lat.json"
+    assert cli.main(["latency", "--controllers", "pierflow", "--queries", "5", "--option", "pierflow.M=4",
+                     "--out", str(out)]) == 0
+    block = json.loads(out.read_text())["controllers"]["pierflow"]
+    assert block["options"] == {"M": 4} and block["queries"] == 5
+    assert cli.main(["latency", "--controllers", "pierflow", "--queries", "5", "--option", "mpc.M=4",
+                     "--out", str(out)]) == 2
+    assert "--option 'mpc.M=4': 'mpc' is not one of --controllers (pierflow)" in capsys.readouterr().err
+
+
 def test_checkpoint_arguments():
     assert latency.parse_checkpoints(["a.json"], ["pierflow"]) == {"pierflow": {"checkpoint": "a.json"}}
     assert latency.parse_checkpoints(["bc=x", "ddpm=y"], ["bc", "ddpm"]) == {

@@ -182,7 +182,6 @@ def test_the_settings_study_and_the_chapter_table_run(tmp_path, capsys):
 
 
 def test_the_mean_collapse_study_names_the_broad_policies_and_refuses_eval_cases(capsys):
-    import pytest
     from pierflow.eval import studies
     from pierflow.eval.studies.mean_collapse import VARIANTS, broad_rows
     names = [name for _, name, _ in broad_rows()]

@@ -26,6 +26,7 @@ and path of the successful episodes, the latency blocks, and the wall time of th
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import importlib.util
 import json
@@ -579,22 +580,8 @@ def _cli(args) -> int:
     return 0
 
 
-def parse_options(items, names) -> dict:
-    """``["pierflow.margin=0.3"]`` -> ``{"pierflow": {"margin": 0.3}}``; a name not in ``names`` is refused."""
-    out: dict = {}
-    for item in items or []:
-        head, eq, text = item.partition("=")
-        name, dot, key = head.rpartition(".")
-        if not (eq and dot and name and key):
-            raise BenchError(f"--option {item!r}: write NAME.KEY=VALUE, e.g. pierflow.margin=0.3")
-        if name not in names:
-            raise BenchError(f"--option {item!r}: {name!r} is not one of --controllers ({', '.join(names)})")
-        try:
-            value = json.loads(text)
-        except json.JSONDecodeError:
-            value = text
-        out.setdefault(name, {})[key] = value
-    return out
+# ``--option NAME.KEY=VALUE`` (shared with ``latency``), refused as a BenchError
+parse_options = functools.partial(lat.parse_options, error=BenchError)
 
 
 def merge_files(results, latency=(), partial: bool = False, base: Path | None = None) -> dict:

@@ -29,6 +29,7 @@ load: compare controllers measured side by side.
 from __future__ import annotations
 
 import argparse
+import json
 import time
 
 import numpy as np
@@ -149,6 +150,9 @@ def run(names, queries: int = 300, warmup: int = WARMUP_MIN, seed: int = 0, thre
     for name in names:
         ctrl = load_controller(name, **controller_kwargs.get(name, {}))
         block = controller_block(ctrl, queries, warmup, seed, threads, protocol=proto)
+        options = {k: v for k, v in controller_kwargs.get(name, {}).items() if k not in ("checkpoint", "backend")}
+        if options:
+            block["options"] = options          # --option NAME.KEY=VALUE, as given
         doc["controllers"][name] = block
         if log:
             lm, nm = block["latency_ms"], block["network_ms"]
@@ -177,6 +181,24 @@ def parse_checkpoints(items, names) -> dict:
         else:
             raise PierflowError(f"--checkpoint {item!r}: with several controllers write NAME=PATH")
         out.setdefault(name, {})["checkpoint"] = path
+    return out
+
+
+def parse_options(items, names, error=PierflowError) -> dict:
+    """``["pierflow.margin=0.3"]`` -> ``{"pierflow": {"margin": 0.3}}``; a name not in ``names`` is refused."""
+    out: dict = {}
+    for item in items or []:
+        head, eq, text = item.partition("=")
+        name, dot, key = head.rpartition(".")
+        if not (eq and dot and name and key):
+            raise error(f"--option {item!r}: write NAME.KEY=VALUE, e.g. pierflow.margin=0.3")
+        if name not in names:
+            raise error(f"--option {item!r}: {name!r} is not one of --controllers ({', '.join(names)})")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        out.setdefault(name, {})[key] = value
     return out
 
 
@@ -214,6 +236,8 @@ def add_cli(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="first evaluation-family index")
     p.add_argument("--threads", type=int, default=1, help="torch threads (0: leave torch's default)")
     p.add_argument("--checkpoint", action="append", help="PATH or NAME=PATH (repeatable)")
+    p.add_argument("--option", action="append", metavar="NAME.KEY=VALUE",
+                   help="a controller keyword, e.g. pierflow-broad.M=8 (repeatable)")
     add_backend_argument(p)
     p.add_argument("--out", required=True)
     protocols.add_argument(p)
@@ -224,6 +248,8 @@ def _cli(args) -> int:
     names = parse_names(args.controllers)   # refuses unknown names (a PierflowError)
     threads = args.threads or None
     kwargs = with_backend(parse_checkpoints(args.checkpoint, names), names, args.backend)
+    for name, opts in parse_options(args.option, names).items():
+        kwargs.setdefault(name, {}).update(opts)
     doc = run(names, queries=args.queries, warmup=args.warmup, seed=args.seed, threads=threads,
               controller_kwargs=kwargs, protocol_name=args.protocol)
     atomic_write_json(args.out, doc)

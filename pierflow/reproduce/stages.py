@@ -34,6 +34,13 @@ def _shield_config(names) -> dict:
     return {"shield": next(iter(own.values())) if len(distinct) == 1 else own}
 
 
+def _candidates_config(name: str) -> dict:
+    """``{"M": M_BROAD}`` for a step that runs ``pierflow-broad`` (with or without the filter), whose
+    candidates are not the paper's M, so that a new M rebuilds its rows; ``{}`` otherwise."""
+    from ..config import M_BROAD
+    return {"M": M_BROAD} if SHIELDED.get(name, name) == "pierflow-broad" else {}
+
+
 def shipped_hash(model: str) -> str | None:
     """The SHA-256 (12 hex) of a shipped checkpoint, so a run of shipped weights follows them."""
     from ..config import CHECKPOINT_DIR
@@ -178,7 +185,8 @@ def bench_row(root, cfg, name: str, model: tuple | None, log, family: str = "eva
     step = Step(root, f"bench-{tag}{name}", {"controller": name, "episodes": cfg["episodes"], "seed": cfg["eval_seed"],
                                              "workers": cfg["workers"], "protocol": cfg["protocol"],
                                              "model": model[1] if model else None, **fam,
-                                             "evaluation": EVALUATION_VERSION, **_shield_config([name])})
+                                             "evaluation": EVALUATION_VERSION, **_shield_config([name]),
+                                             **_candidates_config(name)})
     ck = f" --checkpoint {model[0]}" if model else ""
     step.command = (f"python -m pierflow bench --controllers {name} --episodes {cfg['episodes']} "
                     f"--seed {cfg['eval_seed']}" + (f" --family {family}" if fam else "")

@@ -15,7 +15,7 @@ import numpy as np
 from ...config import quick_or
 
 # (label, controller, keywords): the rows of the table in chapter 06
-VARIANTS = (("M = 2, k = 1 (the paper's)", "pierflow", {}),
+VARIANTS = (("M = 2, k = 1 (the paper's)", "pierflow", {"M": 2}),
             ("M = 8, k = 1", "pierflow", {"M": 8}),
             ("M = 8, k = 10 (ODE samples)", "pierflow", {"M": 8, "k": 10}),
             ("BC-MLP", "bc", {}),
