@@ -218,7 +218,7 @@ def test_the_shipped_broad_files_match_their_manifest():
 
 def test_the_broad_policy_draws_its_own_number_of_candidates():
     """pierflow-broad draws M_BROAD candidates (chosen on broad-val); the paper family's keeps M = 2."""
-    from pierflow.config import M, M_BROAD
+    from pierflow.config import M_BROAD, M
     from pierflow.registry import load_controller
     from pierflow.reproduce.stages import _candidates_config
     assert (M, M_BROAD) == (2, 8)

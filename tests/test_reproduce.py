@@ -67,3 +67,19 @@ def test_step_paths_under_the_checkout_are_recorded_from_its_root(tmp_path):
     from pierflow.reproduce.stages import _from_root
     assert _from_root(REPO_DIR / "results" / "reproduce" / "collect-x" / "dataset.npz") == "results/reproduce/collect-x/dataset.npz"
     assert _from_root(tmp_path / "d.npz") == str(tmp_path / "d.npz")
+
+
+def test_the_manifest_records_the_command_as_it_was_given():
+    """--set and --restore are part of what made a shipped run, so its manifest names them."""
+    import argparse
+
+    from pierflow import reproduce
+    sub = argparse.ArgumentParser().add_subparsers()
+    reproduce.add_cli(sub)
+    args = sub.choices["reproduce"].parse_args(["--profile", "broad", "--restore", "train-bc-broad",
+                                                "--set", "rollouts=8", "--ship"])
+    assert reproduce._command(args, "broad") == ("python -m pierflow reproduce --profile broad --set rollouts=8 "
+                                                 "--restore train-bc-broad --ship")
+    plain = sub.choices["reproduce"].parse_args([])
+    assert reproduce._command(plain, reproduce.DEFAULT_PROFILE) == \
+        f"python -m pierflow reproduce --profile {reproduce.DEFAULT_PROFILE}"

@@ -377,6 +377,15 @@ viz_gen.draw_corrections(case, driven, labels);
 # 947 successes and 23 collisions, the paper's cases kept (975).  The collisions fell from 46 to
 # about 20 as the data grew four-fold and then stopped falling; every one is a graze of at most
 # 2.4 cm, most in scenes of five or six obstacles ("At scale, selected on the broad family").
+#
+# One lever did move them without new data: the candidates.  Chapter 06 shows that one Euler step
+# sends every latent of the bank to the conditional mean, so on the paper's family eight
+# candidates choose no better than two.  The broad policy's one-step candidates are not all one,
+# and the selector of Eq. (10) can use the difference: on broad-val 1500..3499, eight candidates
+# instead of two gave 1844 successes and 81 collisions against 1823 and 112 (sixteen did no
+# better), so `pierflow-broad` draws `M_BROAD = 8` ("How many candidates the broad policy draws"
+# in the record).  The paper family's PIER-Flow keeps the paper's two, and the table above has the
+# broad rows with eight.
 
 # %% [markdown]
 # ### Your own scenario

@@ -145,13 +145,13 @@ def _evaluated(root, cfg, models, rows, log) -> dict:
 
 
 def run(profile: str = DEFAULT_PROFILE, root=None, overrides: dict | None = None, only=None, log=print,
-        ship: bool = False) -> dict:
+        ship: bool = False, command: str | None = None) -> dict:
     """The pipeline of ``profile``; returns ``{step name: record}`` (config, outputs, wall time).
 
     ``reference``: Table II of the shipped checkpoints on held-out cases (no training).
     ``quick`` / ``full``: collect -> train -> bench -> ablate -> deploy from nothing.
     ``only="train"`` stops after the training steps; ``ship`` copies the outputs into ``data/``
-    and writes the manifest (``manifest.ship``).
+    and writes the manifest (``manifest.ship``), which records ``command``.
     """
     cfg = _settings(profile, overrides)
     root = Path(root) if root else RESULTS_DIR / "reproduce"
@@ -168,7 +168,7 @@ def run(profile: str = DEFAULT_PROFILE, root=None, overrides: dict | None = None
     out = _report(root, profile, cfg, records, time.perf_counter() - t_all, log)
     if ship:
         from .manifest import ship as do_ship
-        do_ship(records, profile, cfg, log=log)
+        do_ship(records, profile, cfg, log=log, command=command)
     return out
 
 
@@ -288,12 +288,20 @@ def _profile(profile: str, family: str | None) -> str:
     return "broad" if family == "broad" else profile
 
 
+def _command(args, profile: str) -> str:
+    """The reproduce command line of ``args``, as the manifest records it."""
+    parts = ["python -m pierflow reproduce", f"--profile {profile}", *(f"--set {s}" for s in args.set or ()),
+             *(f"--restore {r}" for r in args.restore)]
+    return " ".join(parts + (["--ship"] if args.ship else []))
+
+
 def _cli(args) -> int:
     t0 = time.perf_counter()
     profile = _profile(args.profile, args.family)
     if args.restore:
         from .manifest import restore
         restore(Path(args.root) if args.root else RESULTS_DIR / "reproduce", args.restore, profile)
-    run(profile, root=args.root, overrides=_parse_set(args.set), only=args.only, ship=args.ship)
+    run(profile, root=args.root, overrides=_parse_set(args.set), only=args.only, ship=args.ship,
+        command=_command(args, profile))
     print(f"total wall time {time.perf_counter() - t0:.1f} s")
     return 0

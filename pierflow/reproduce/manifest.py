@@ -76,8 +76,10 @@ def _verified(records: dict, shipped: dict = SHIPPED) -> None:
                 raise ReproduceError(f"step {name}: {info['path']} changed after the step finished; rebuild it")
 
 
-def ship(records: dict, profile: str, settings: dict, data_dir: Path = DATA_DIR, log=print) -> Path:
-    """Copy the shipped outputs of ``records`` into ``data_dir`` and write the manifest there."""
+def ship(records: dict, profile: str, settings: dict, data_dir: Path = DATA_DIR, log=print,
+         command: str | None = None) -> Path:
+    """Copy the shipped outputs of ``records`` into ``data_dir`` and write the manifest there, with the
+    ``command`` that made the run (default: ``reproduce --profile PROFILE --ship``)."""
     shipped = SHIPPED_BY_PROFILE.get(profile, SHIPPED)      # quick: the full profile's files
     _verified(records, shipped)
     steps, total = [], 0.0
@@ -97,7 +99,7 @@ def ship(records: dict, profile: str, settings: dict, data_dir: Path = DATA_DIR,
                       "files": files})
     doc = {"version": 1, "profile": profile, "settings": settings, "total_wall_s": round(total, 1),
            "total_wall_h": round(total / 3600, 3), "steps": steps,
-           "command": f"python -m pierflow reproduce --profile {profile} --ship"}
+           "command": command or f"python -m pierflow reproduce --profile {profile} --ship"}
     out = Path(data_dir) / "results" / f"reproduce_{profile}.json"
     atomic_write_json(out, doc)
     log(f"shipped {sum(1 for s in steps for f in s['files'] if 'shipped' in f)} files into {data_dir}; "
