@@ -385,7 +385,9 @@ viz_gen.draw_corrections(case, driven, labels);
 # instead of two gave 1844 successes and 81 collisions against 1823 and 112 (sixteen did no
 # better), so `pierflow-broad` draws `M_BROAD = 8` ("How many candidates the broad policy draws"
 # in the record).  The paper family's PIER-Flow keeps the paper's two, and the table above has the
-# broad rows with eight.
+# broad rows with eight.  With eight different candidates the selector does choose, yet a wider
+# margin in its obstacle term (0.3-0.6 m against d_safe's 0.2 m) moved the collisions by four at
+# most ("The broad selector's margin").
 
 # %% [markdown]
 # ### Your own scenario

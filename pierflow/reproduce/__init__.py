@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import time
 from pathlib import Path
 
@@ -290,7 +291,7 @@ def _profile(profile: str, family: str | None) -> str:
 
 def _command(args, profile: str) -> str:
     """The reproduce command line of ``args``, as the manifest records it."""
-    parts = ["python -m pierflow reproduce", f"--profile {profile}", *(f"--set {s}" for s in args.set or ()),
+    parts = ["python -m pierflow reproduce", f"--profile {profile}", *(f"--set {shlex.quote(s)}" for s in args.set or ()),
              *(f"--restore {r}" for r in args.restore)]
     return " ".join(parts + (["--ship"] if args.ship else []))
 
