@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..eval.bench import EVALUATION_VERSION
-from ..registry import LEARNED, SHIELDED
+from ..registry import LEARNED, SHIELDED, unshielded
 from ..viz.outputs import write_ablations, write_benchmark, write_deploy_table
 from .steps import Step, run_step
 
@@ -38,7 +38,7 @@ def _candidates_config(name: str) -> dict:
     """``{"M": M_BROAD}`` for a step that runs ``pierflow-broad`` (with or without the filter), whose
     candidates are not the paper's M, so that a new M rebuilds its rows; ``{}`` otherwise."""
     from ..config import M_BROAD
-    return {"M": M_BROAD} if SHIELDED.get(name, name) == "pierflow-broad" else {}
+    return {"M": M_BROAD} if unshielded(name) == "pierflow-broad" else {}
 
 
 def shipped_hash(model: str) -> str | None:

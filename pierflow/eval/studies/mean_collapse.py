@@ -25,9 +25,10 @@ VARIANTS = (("M = 2, k = 1 (the paper's)", "pierflow", {"M": 2}),
 
 def broad_rows(rows=VARIANTS) -> tuple:
     """The same variants with the policies trained on the broad family (``pierflow-broad``, ``bc-broad``)."""
+    from ...registry import SHIELDED, unshielded
+
     def rename(name):
-        base, shielded = (name[:-len("-shielded")], "-shielded") if name.endswith("-shielded") else (name, "")
-        return f"{base}-broad{shielded}"
+        return f"{unshielded(name)}-broad" + ("-shielded" if name in SHIELDED else "")
     return tuple((label, rename(name), kw) for label, name, kw in rows)
 
 
