@@ -1,5 +1,6 @@
 """PIER-Flow: losses (Eq. 5, 6, 8, 9), sampler, latent bank, selector (Eq. 10), controller, checkpoints."""
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -191,6 +192,30 @@ def test_plan_batch_equals_plan_and_one_forward():
     ctrl._mlp_tail = lambda x: (rows.append(x.shape[0]), orig(x))[1]
     ctrl.plan_batch(view)
     assert rows == [4 * 3]                               # ONE batched forward over N * M rows
+
+
+def test_checked_scores_more_of_each_candidate_but_executes_E():
+    """``checked`` sets how many commands Eq. (10) scores; the robot still runs E of the chunk."""
+    m = _model()
+    view = BatchSim([sample(3, "eval")]).view([0]).item(0)
+    view.obs[3:5] = 0.0                                  # the robot at rest: threats move at v_rel
+    view.threats[:] = [[0.6, 0.0, 0.0, 0.0, 0.25], [-5.2, 0, 0, 0, 0], [-5.2, 0, 0, 0, 0]]
+    late = np.tile([-1.0, 0.0, 0.0], (H, 1))
+    late[5:] = [3.0, 0.0, 0.0]                           # safe for 5 commands, then into the obstacle
+    cands = np.stack([late, np.tile([-1.0, 0.0, 0.0], (H, 1))])
+    batched = SimpleNamespace(obs=view.obs[None], threats=view.threats[None])   # what plan_batch reads
+    picks = {}
+    for checked in (None, 2, 20):
+        ctrl = PierFlowController(m, M=2, checked=checked)
+        ctrl._single = lambda obs, c=ctrl: cands.reshape(2, -1) * c.network.gamma_scale
+        ctrl.candidates = lambda obs: cands[None]
+        chunk = ctrl.plan_batch(batched)[0]
+        picks[checked] = (ctrl.plan(view).info["chosen"], [np.array_equal(chunk, c) for c in cands].index(True))
+        assert ctrl.execute_steps == 2
+    assert picks[None] == picks[2] == (0, 0)     # E = 2: both cost 0, the tie goes to index 0
+    assert picks[20] == (1, 1)                   # the whole chunk: the late intrusion counts
+    with pytest.raises(ValueError, match="checked"):
+        PierFlowController(m, checked=0)
 
 
 # ------------------------------------------------------------------------------ selector

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import DT, DUMMY_DIST, OBS_DIM, R_ROB, REPO_DIR, SELECT_MARGIN, V_MAX, W_MAX, K
+from ..config import DT, DUMMY_DIST, OBS_DIM, R_ROB, REPO_DIR, V_MAX, W_MAX, K
 from ..config import E as E_DEFAULT
 from ..config import M as M_DEFAULT
 from ..errors import PierflowError
@@ -157,8 +157,8 @@ def contract(ctrl, files: dict, model, checkpoint: dict, check: dict) -> dict:
         "integration": {"k": ctrl.k, "method": "explicit Euler from tau = 0 (noise) to tau = 1 (data)",
                         "tau": [i / ctrl.k for i in range(ctrl.k)]},
         "selector": {"equation": "Eq. 10", "reference": "pierflow.policies.selector.feasibility_cost",
-                     "enabled": bool(ctrl.use_selector and ctrl.M > 1), "E": ctrl.E, "dt_s": DT,
-                     "W_LIMIT": W_LIMIT, "W_OBS": W_OBS, "robot_radius_m": R_ROB, "margin_m": SELECT_MARGIN,
+                     "enabled": bool(ctrl.use_selector and ctrl.M > 1), "E": ctrl.checked, "dt_s": DT,
+                     "W_LIMIT": W_LIMIT, "W_OBS": W_OBS, "robot_radius_m": R_ROB, "margin_m": ctrl.margin,
                      "V_MAX": V_MAX, "W_MAX": W_MAX,
                      "threats": "the K obstacles S_t encodes, body frame [x, y, vx_rel, vy_rel, radius] "
                                 "(second output of pierflow.env.observation.observe; dummies have radius 0 and are "

@@ -52,8 +52,9 @@ class PierFlowController(Controller):
     """PIER-Flow behind the common controller interface (``plan``, ``plan_batch``, ``network_forward``).
 
     ``M`` latent candidates (the first at the noise mean), ``k`` Euler steps, ``E`` commands
-    executed per chunk, ``latent_seed`` the seed of the fixed bank, ``use_selector=False`` always
-    returns the noise-mean candidate.  ``threads`` (default 1) is the torch intra-op thread count
+    executed per chunk, ``checked`` the commands of each candidate that Eq. (10) scores (default
+    ``E``, the paper's: only those run before the next replanning), ``latent_seed`` the seed of the
+    fixed bank, ``use_selector=False`` always returns the noise-mean candidate.  ``threads`` (default 1) is the torch intra-op thread count
     used for single queries (``plan``, ``network_forward``; restored afterwards): on a busy 2-core
     machine a second thread made a decision 10-20 times slower.
     """
@@ -63,12 +64,16 @@ class PierFlowController(Controller):
 
     def __init__(self, model: FlowPolicy, M: int = M_DEFAULT, k: int = 1, E: int = E_DEFAULT,
                  latent_seed: int = 0, use_selector: bool = True, name: str | None = None,
-                 backend: str = "torch", threads: int | None = 1, margin: float = SELECT_MARGIN):
-        if M < 1 or k < 1 or E < 1:
-            raise ValueError(f"PierFlowController: M, k and E must be >= 1 (got M={M}, k={k}, E={E})")
+                 backend: str = "torch", threads: int | None = 1, margin: float = SELECT_MARGIN,
+                 checked: int | None = None):
+        checked = E if checked is None else checked
+        if M < 1 or k < 1 or E < 1 or checked < 1:
+            raise ValueError(f"PierFlowController: M, k, E and checked must be >= 1 "
+                             f"(got M={M}, k={k}, E={E}, checked={checked})")
         self.network = model.cpu().eval()
         self.M, self.k, self.E = int(M), int(k), int(E)
         self.execute_steps = self.E
+        self.checked = int(checked)              # commands of each candidate scored by Eq. (10)
         self.latent_seed = int(latent_seed)
         self.use_selector = bool(use_selector)
         self.margin = float(margin)              # the selector's inflated safety margin (Eq. 10)
@@ -173,7 +178,7 @@ class PierFlowController(Controller):
         """One decision for an unbatched view: candidates, Eq. (10) costs, the argmin chunk."""
         cand = self._single(view.obs).reshape(self.M, self._H, 3) * self._inv_gamma
         if self.use_selector and self.M > 1:
-            costs = feasibility_cost_single(cand, view.threats, view.obs[3:5], self.E, DT, self.margin)
+            costs = feasibility_cost_single(cand, view.threats, view.obs[3:5], self.checked, DT, self.margin)
             chosen = costs.index(min(costs))
         else:
             costs, chosen = [0.0] * self.M, 0
@@ -184,7 +189,8 @@ class PierFlowController(Controller):
         """Chunks ``(N, H, 3)`` for a batched view: ONE batched forward over N * M rows."""
         cand = self.candidates(view.obs)                                   # (N, M, H, 3)
         if self.use_selector and self.M > 1:
-            chosen = feasibility_cost(cand, view.threats, view.obs[:, 3:5], self.E, DT, self.margin).argmin(-1)
+            chosen = feasibility_cost(cand, view.threats, view.obs[:, 3:5], self.checked, DT,
+                                     self.margin).argmin(-1)
         else:
             chosen = np.zeros(len(cand), int)
         return cand[np.arange(len(cand)), chosen]
@@ -195,7 +201,8 @@ class PierFlowController(Controller):
 
     def __repr__(self) -> str:
         return (f"<PierFlowController {self.name!r}: M={self.M} candidates, k={self.k} Euler step(s), "
-                f"executes E={self.E}, selector {'on' if self.use_selector else 'off'}, {self.backend} backend>")
+                f"executes E={self.E}, selector {'on' if self.use_selector else 'off'} (checks {self.checked}), "
+                f"{self.backend} backend>")
 
 
 def load_policy(checkpoint=None, kind: str = "pierflow") -> tuple[FlowPolicy, dict]:
@@ -217,8 +224,9 @@ def make_controller(checkpoint=None, M: int = M_DEFAULT, k: int = 1, E: int = E_
     """``load_controller("pierflow")``: the shipped reference policy (or ``checkpoint``).
 
     Keywords: ``M``, ``k``, ``E``, ``latent_seed``, ``use_selector``, ``margin`` (the selector's,
-    default d_safe), ``backend`` (default ``"auto"``: ``DEFAULT_BACKEND`` when onnxruntime is
-    installed, else torch; see the module docstring), ``name``.
+    default d_safe), ``checked`` (the commands Eq. (10) scores, default ``E``), ``backend``
+    (default ``"auto"``: ``DEFAULT_BACKEND`` when onnxruntime is installed, else torch; see the
+    module docstring), ``name``.
     """
     return _reference("pierflow", checkpoint, M=M, k=k, E=E, latent_seed=latent_seed, use_selector=use_selector, **kw)
 

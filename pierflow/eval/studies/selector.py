@@ -1,5 +1,6 @@
-"""How many commands the selector's Eq. (10) checks: PIER-Flow's ``E`` set after loading while the
-robot still executes ``execute_steps`` (2) of each chunk, episode by episode on val cases."""
+"""How many commands the selector's Eq. (10) checks: PIER-Flow's ``checked`` set after loading while
+the robot still executes ``execute_steps`` (2) of each chunk, episode by episode on val cases
+(``bench --option pierflow.checked=N`` gives the same choice, batched)."""
 from __future__ import annotations
 
 import argparse
@@ -19,9 +20,9 @@ def commands_checked(E: int, episodes: int, seed: int, checkpoint=None, protocol
     scen = proto.apply(scen)
     kw = {"checkpoint": checkpoint} if checkpoint else {}
     ctrl = load_controller("pierflow", **bench.protocol_kwargs("pierflow", kw, proto))
-    ctrl.E = int(E)
+    ctrl.checked = int(E)
     rows = [run_episode(s, ctrl, protocol=proto).row("pierflow") for s in scen]
-    return dict(bench.summarize(rows), E=ctrl.E, execute_steps=ctrl.execute_steps)
+    return dict(bench.summarize(rows), E=ctrl.checked, execute_steps=ctrl.execute_steps)
 
 
 def main(argv) -> int:
