@@ -39,6 +39,8 @@ E = F_CTRL // F_PLAN # commands executed per chunk before replanning
 M = 2                # parallel latent candidates
 M_BROAD = 8          # pierflow-broad's candidates, chosen on broad-val (book/trials.md, "How many candidates
                      # the broad policy draws"); the paper family's policy keeps the paper's M = 2
+CHECKED_BROAD = 5     # commands of each candidate its selector scores (Eq. 10), chosen on broad-val
+                      # (book/trials.md, "How far ahead the broad selector looks"); elsewhere E
 SELECT_MARGIN = D_SAFE  # inflated safety margin used by the feasibility selector [m]
 
 # --- observation dummies (our choice, documented in pierflow.env.observation) ------------------

@@ -217,15 +217,21 @@ def test_the_shipped_broad_files_match_their_manifest():
 
 
 def test_the_broad_policy_draws_its_own_number_of_candidates():
-    """pierflow-broad draws M_BROAD candidates (chosen on broad-val); the paper family's keeps M = 2."""
-    from pierflow.config import M_BROAD, M
+    """pierflow-broad draws M_BROAD candidates and scores CHECKED_BROAD commands of each (chosen on
+    broad-val); the paper family's keeps M = 2 and scores the E it executes."""
+    from pierflow.config import CHECKED_BROAD, M_BROAD, E, M
     from pierflow.registry import load_controller
     from pierflow.reproduce.stages import _candidates_config
-    assert (M, M_BROAD) == (2, 8)
+    assert (M, M_BROAD, E, CHECKED_BROAD) == (2, 8, 2, 5)
     broad = load_controller("pierflow-broad", backend="torch")
     assert broad.M == M_BROAD and broad.bank_np.shape[0] == M_BROAD
-    assert load_controller("pierflow-broad", M=2, backend="torch").M == 2
-    assert load_controller("pierflow-broad-shielded", backend="torch").inner.M == M_BROAD
-    assert load_controller("pierflow", backend="torch").M == M
-    assert _candidates_config("pierflow-broad-shielded") == _candidates_config("pierflow-broad") == {"M": M_BROAD}
+    assert (broad.checked, broad.execute_steps) == (CHECKED_BROAD, E)
+    other = load_controller("pierflow-broad", M=2, checked=2, backend="torch")
+    assert (other.M, other.checked) == (2, 2)
+    shielded = load_controller("pierflow-broad-shielded", backend="torch").inner
+    assert (shielded.M, shielded.checked) == (M_BROAD, CHECKED_BROAD)
+    paper = load_controller("pierflow", backend="torch")
+    assert (paper.M, paper.checked) == (M, E)
+    assert _candidates_config("pierflow-broad-shielded") == _candidates_config("pierflow-broad") == \
+        {"M": M_BROAD, "checked": CHECKED_BROAD}
     assert _candidates_config("pierflow") == _candidates_config("bc-broad") == {}

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..config import CHECKPOINT_DIR, DT, M_BROAD, SELECT_MARGIN
+from ..config import CHECKED_BROAD, CHECKPOINT_DIR, DT, M_BROAD, SELECT_MARGIN
 from ..config import E as E_DEFAULT
 from ..config import M as M_DEFAULT
 from ..env.controller import Controller, Plan, View
@@ -251,9 +251,11 @@ def make_fp32(checkpoint=None, **kw) -> PierFlowController:
 
 def make_broad(checkpoint=None, **kw) -> PierFlowController:
     """``load_controller("pierflow-broad")``: the same recipe trained on the ``broad`` family's
-    expert data (``reproduce --profile broad``; chapter 08), drawing ``M_BROAD`` = 8 candidates of
-    Eq. (10) per decision (chosen on broad-val) unless ``M`` is given."""
+    expert data (``reproduce --profile broad``; chapter 08), drawing ``M_BROAD`` = 8 candidates per
+    decision and scoring ``CHECKED_BROAD`` = 5 commands of each with Eq. (10) (both chosen on
+    broad-val) unless ``M`` or ``checked`` is given."""
     kw.setdefault("M", M_BROAD)
+    kw.setdefault("checked", CHECKED_BROAD)
     return _reference("pierflow-broad", checkpoint, **kw)
 
 

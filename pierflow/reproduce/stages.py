@@ -35,10 +35,11 @@ def _shield_config(names) -> dict:
 
 
 def _candidates_config(name: str) -> dict:
-    """``{"M": M_BROAD}`` for a step that runs ``pierflow-broad`` (with or without the filter), whose
-    candidates are not the paper's M, so that a new M rebuilds its rows; ``{}`` otherwise."""
-    from ..config import M_BROAD
-    return {"M": M_BROAD} if unshielded(name) == "pierflow-broad" else {}
+    """``{"M": M_BROAD, "checked": CHECKED_BROAD}`` for a step that runs ``pierflow-broad`` (with or
+    without the filter), whose candidates and selector are not the paper's, so that a new setting
+    rebuilds its rows; ``{}`` otherwise."""
+    from ..config import CHECKED_BROAD, M_BROAD
+    return {"M": M_BROAD, "checked": CHECKED_BROAD} if unshielded(name) == "pierflow-broad" else {}
 
 
 def shipped_hash(model: str) -> str | None:
