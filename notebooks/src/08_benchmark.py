@@ -387,7 +387,10 @@ viz_gen.draw_corrections(case, driven, labels);
 # in the record).  The paper family's PIER-Flow keeps the paper's two, and the table above has the
 # broad rows with eight.  With eight different candidates the selector does choose, yet a wider
 # margin in its obstacle term (0.3-0.6 m against d_safe's 0.2 m) moved the collisions by four at
-# most ("The broad selector's margin").
+# most ("The broad selector's margin").  Scoring 5 commands of each candidate (0.25 s) instead of
+# the 2 that run gave 1850 successes and 79 collisions against 1840 and 86 on broad-val
+# 5500..7499, so `pierflow-broad` scores `CHECKED_BROAD = 5` ("How far ahead the broad selector
+# looks"); the whole chunk, 20 commands, did worse (1838 and 99).
 
 # %% [markdown]
 # ### Your own scenario
