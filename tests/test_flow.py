@@ -218,6 +218,20 @@ def test_checked_scores_more_of_each_candidate_but_executes_E():
         PierFlowController(m, checked=0)
 
 
+def test_latent_scale_widens_the_bank_but_keeps_the_noise_mean():
+    m = _model()
+    view = BatchSim([sample(3, "eval")]).view([0]).item(0)
+    base, wide = PierFlowController(m, M=4), PierFlowController(m, M=4, latent_scale=2.0)
+    assert np.array_equal(wide.bank_np, 2.0 * base.bank_np) and not wide.bank_np[0].any()
+    cb, cw = base.plan(view).info["candidates"], wide.plan(view).info["candidates"]
+    assert np.allclose(cb[0], cw[0], atol=1e-6)          # z = 0 is the same candidate
+    assert not np.allclose(cb[1:], cw[1:], atol=1e-3)    # the others move with their latents
+    assert np.allclose(PierFlowController(m, M=4, latent_scale=1.0).plan(view).chunk, base.plan(view).chunk)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="latent_scale"):
+            PierFlowController(m, latent_scale=bad)
+
+
 # ------------------------------------------------------------------------------ selector
 def test_selector_picks_the_safe_candidate():
     # an obstacle 0.6 m ahead (radius 0.25): inflated reach 0.2 + 0.2 + 0.25 = 0.65 m

@@ -151,8 +151,9 @@ def contract(ctrl, files: dict, model, checkpoint: dict, check: dict) -> dict:
                    "unscaled": "yes: the graph divides the network's endpoints z_1 by gamma_scale"},
         "gamma_scale": float(ctrl.network.gamma_scale),
         "latent_bank": {"M": ctrl.M, "seed": ctrl.latent_seed, "dim": int(ctrl.bank_np.shape[1]),
-                        "in_graph": "yes (a constant): row 0 is the noise mean 0, rows m >= 1 are N(0, I) from "
-                                    "numpy.random.default_rng([seed, m]) (pierflow.policies.flow.latent_bank)",
+                        "scale": ctrl.latent_scale,
+                        "in_graph": "yes (a constant): row 0 is the noise mean 0, rows m >= 1 are scale * N(0, I) "
+                                    "from numpy.random.default_rng([seed, m]) (pierflow.policies.flow.latent_bank)",
                         "rows": ctrl.bank_np.tolist()},
         "integration": {"k": ctrl.k, "method": "explicit Euler from tau = 0 (noise) to tau = 1 (data)",
                         "tau": [i / ctrl.k for i in range(ctrl.k)]},

@@ -54,7 +54,9 @@ class PierFlowController(Controller):
     ``M`` latent candidates (the first at the noise mean), ``k`` Euler steps, ``E`` commands
     executed per chunk, ``checked`` the commands of each candidate that Eq. (10) scores (default
     ``E``, the paper's: only those run before the next replanning), ``latent_seed`` the seed of the
-    fixed bank, ``use_selector=False`` always returns the noise-mean candidate.  ``threads`` (default 1) is the torch intra-op thread count
+    fixed bank, ``latent_scale`` the standard deviation of its rows m >= 1 (default 1, the N(0, I)
+    of training; row 0 stays the noise mean), ``use_selector=False`` always returns the noise-mean
+    candidate.  ``threads`` (default 1) is the torch intra-op thread count
     used for single queries (``plan``, ``network_forward``; restored afterwards): on a busy 2-core
     machine a second thread made a decision 10-20 times slower.
     """
@@ -65,11 +67,14 @@ class PierFlowController(Controller):
     def __init__(self, model: FlowPolicy, M: int = M_DEFAULT, k: int = 1, E: int = E_DEFAULT,
                  latent_seed: int = 0, use_selector: bool = True, name: str | None = None,
                  backend: str = "torch", threads: int | None = 1, margin: float = SELECT_MARGIN,
-                 checked: int | None = None):
+                 checked: int | None = None, latent_scale: float = 1.0):
         checked = E if checked is None else checked
         if M < 1 or k < 1 or E < 1 or checked < 1:
             raise ValueError(f"PierFlowController: M, k, E and checked must be >= 1 "
                              f"(got M={M}, k={k}, E={E}, checked={checked})")
+        if not float(latent_scale) > 0:
+            raise ValueError(f"PierFlowController: latent_scale must be > 0 (got {latent_scale})")
+        self.latent_scale = float(latent_scale)
         self.network = model.cpu().eval()
         self.M, self.k, self.E = int(M), int(k), int(E)
         self.execute_steps = self.E
@@ -104,7 +109,7 @@ class PierFlowController(Controller):
         self._c = (phi @ Wp.t() + b1 - Ws_ @ mu).contiguous()   # (k, 1024): c(tau_i)
         self._rest = [(m.weight.detach().float().contiguous(), m.bias.detach().float().contiguous())
                       for m in lins[1:]]
-        self.bank_np = latent_bank(self.M, self.latent_seed, x_dim)
+        self.bank_np = latent_bank(self.M, self.latent_seed, x_dim) * np.float32(self.latent_scale)
         self.bank = torch.from_numpy(self.bank_np)      # (M, 60), z_0^(1) = 0
         self._bank_pre = (self.bank @ self._WzT + self._c[0]).contiguous()   # (M, 1024)
         self._inv_gamma = 1.0 / self.network.gamma_scale
@@ -224,7 +229,8 @@ def make_controller(checkpoint=None, M: int = M_DEFAULT, k: int = 1, E: int = E_
     """``load_controller("pierflow")``: the shipped reference policy (or ``checkpoint``).
 
     Keywords: ``M``, ``k``, ``E``, ``latent_seed``, ``use_selector``, ``margin`` (the selector's,
-    default d_safe), ``checked`` (the commands Eq. (10) scores, default ``E``), ``backend``
+    default d_safe), ``checked`` (the commands Eq. (10) scores, default ``E``), ``latent_scale``
+    (the std of the bank's rows, default 1), ``backend``
     (default ``"auto"``: ``DEFAULT_BACKEND`` when onnxruntime is installed, else torch; see the
     module docstring), ``name``.
     """
