@@ -41,6 +41,8 @@ M_BROAD = 8          # pierflow-broad's candidates, chosen on broad-val (book/tr
                      # the broad policy draws"); the paper family's policy keeps the paper's M = 2
 CHECKED_BROAD = 5     # commands of each candidate its selector scores (Eq. 10), chosen on broad-val
                       # (book/trials.md, "How far ahead the broad selector looks"); elsewhere E
+LATENT_SCALE_BROAD = 2.0  # std of its latent bank's rows m >= 1, chosen on broad-val and the paper's val
+                          # cases (book/trials.md, "How wide the broad policy's latent bank is"); elsewhere 1
 SELECT_MARGIN = D_SAFE  # inflated safety margin used by the feasibility selector [m]
 
 # --- observation dummies (our choice, documented in pierflow.env.observation) ------------------

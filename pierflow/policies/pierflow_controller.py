@@ -32,7 +32,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..config import CHECKED_BROAD, CHECKPOINT_DIR, DT, M_BROAD, SELECT_MARGIN
+from ..config import CHECKED_BROAD, CHECKPOINT_DIR, DT, LATENT_SCALE_BROAD, M_BROAD, SELECT_MARGIN
 from ..config import E as E_DEFAULT
 from ..config import M as M_DEFAULT
 from ..env.controller import Controller, Plan, View
@@ -258,10 +258,12 @@ def make_fp32(checkpoint=None, **kw) -> PierFlowController:
 def make_broad(checkpoint=None, **kw) -> PierFlowController:
     """``load_controller("pierflow-broad")``: the same recipe trained on the ``broad`` family's
     expert data (``reproduce --profile broad``; chapter 08), drawing ``M_BROAD`` = 8 candidates per
-    decision and scoring ``CHECKED_BROAD`` = 5 commands of each with Eq. (10) (both chosen on
-    broad-val) unless ``M`` or ``checked`` is given."""
+    decision from a bank of std ``LATENT_SCALE_BROAD`` = 2 and scoring ``CHECKED_BROAD`` = 5
+    commands of each with Eq. (10) (all chosen on broad-val) unless ``M``, ``latent_scale`` or
+    ``checked`` is given."""
     kw.setdefault("M", M_BROAD)
     kw.setdefault("checked", CHECKED_BROAD)
+    kw.setdefault("latent_scale", LATENT_SCALE_BROAD)
     return _reference("pierflow-broad", checkpoint, **kw)
 
 

@@ -35,11 +35,13 @@ def _shield_config(names) -> dict:
 
 
 def _candidates_config(name: str) -> dict:
-    """``{"M": M_BROAD, "checked": CHECKED_BROAD}`` for a step that runs ``pierflow-broad`` (with or
-    without the filter), whose candidates and selector are not the paper's, so that a new setting
-    rebuilds its rows; ``{}`` otherwise."""
-    from ..config import CHECKED_BROAD, M_BROAD
-    return {"M": M_BROAD, "checked": CHECKED_BROAD} if unshielded(name) == "pierflow-broad" else {}
+    """``{"M": M_BROAD, "checked": CHECKED_BROAD, "latent_scale": LATENT_SCALE_BROAD}`` for a step
+    that runs ``pierflow-broad`` (with or without the filter), whose candidates and selector are
+    not the paper's, so that a new setting rebuilds its rows; ``{}`` otherwise."""
+    from ..config import CHECKED_BROAD, LATENT_SCALE_BROAD, M_BROAD
+    if unshielded(name) != "pierflow-broad":
+        return {}
+    return {"M": M_BROAD, "checked": CHECKED_BROAD, "latent_scale": LATENT_SCALE_BROAD}
 
 
 def shipped_hash(model: str) -> str | None:
