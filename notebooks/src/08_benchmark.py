@@ -391,6 +391,14 @@ viz_gen.draw_corrections(case, driven, labels);
 # the 2 that run gave 1850 successes and 79 collisions against 1840 and 86 on broad-val
 # 5500..7499, so `pierflow-broad` scores `CHECKED_BROAD = 5` ("How far ahead the broad selector
 # looks"); the whole chunk, 20 commands, did worse (1838 and 99).
+#
+# The largest step came from the bank itself.  Its rows are N(0, I), the noise of training, and one
+# Euler step brings them close together, while the collisions are grazes of a few centimetres.
+# Drawn twice as wide (`latent_scale = 2`, the first
+# row still the noise mean), the bank gave 1875 successes and 36 collisions against 1855 and 74 on
+# broad-val 7500..9499, and no fewer successes on the paper's val cases (1955 against 1953); three
+# times as wide cost 133 successes, by timeouts ("How wide the broad policy's latent bank is").
+# `pierflow-broad` draws from a bank of std `LATENT_SCALE_BROAD = 2`: the table above.
 
 # %% [markdown]
 # ### Your own scenario
