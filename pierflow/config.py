@@ -37,8 +37,8 @@ F_PLAN = 10          # perception / planning rate [Hz]
 F_CTRL = 20          # chassis control rate [Hz]
 E = F_CTRL // F_PLAN # commands executed per chunk before replanning
 M = 2                # parallel latent candidates
-M_BROAD = 8          # pierflow-broad's candidates, chosen on broad-val (book/trials.md, "How many candidates
-                     # the broad policy draws"); the paper family's policy keeps the paper's M = 2
+M_BROAD = 24         # pierflow-broad's candidates, chosen on broad-val (book/trials.md, "How many candidates,
+                     # from the wider bank"); the paper family's policy keeps the paper's M = 2
 CHECKED_BROAD = 5     # commands of each candidate its selector scores (Eq. 10), chosen on broad-val
                       # (book/trials.md, "How far ahead the broad selector looks"); elsewhere E
 LATENT_SCALE_BROAD = 2.0  # std of its latent bank's rows m >= 1, chosen on broad-val and the paper's val

@@ -224,7 +224,7 @@ def test_the_broad_policy_draws_its_own_number_of_candidates():
     from pierflow.policies.flow import latent_bank
     from pierflow.registry import load_controller
     from pierflow.reproduce.stages import _candidates_config
-    assert (M, M_BROAD, E, CHECKED_BROAD, LATENT_SCALE_BROAD) == (2, 8, 2, 5, 2.0)
+    assert (M, M_BROAD, E, CHECKED_BROAD, LATENT_SCALE_BROAD) == (2, 24, 2, 5, 2.0)
     broad = load_controller("pierflow-broad", backend="torch")
     assert broad.M == M_BROAD and np.array_equal(broad.bank_np, LATENT_SCALE_BROAD * latent_bank(M_BROAD))
     assert (broad.checked, broad.execute_steps) == (CHECKED_BROAD, E)

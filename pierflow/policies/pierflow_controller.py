@@ -257,7 +257,7 @@ def make_fp32(checkpoint=None, **kw) -> PierFlowController:
 
 def make_broad(checkpoint=None, **kw) -> PierFlowController:
     """``load_controller("pierflow-broad")``: the same recipe trained on the ``broad`` family's
-    expert data (``reproduce --profile broad``; chapter 08), drawing ``M_BROAD`` = 8 candidates per
+    expert data (``reproduce --profile broad``; chapter 08), drawing ``M_BROAD`` = 24 candidates per
     decision from a bank of std ``LATENT_SCALE_BROAD`` = 2 and scoring ``CHECKED_BROAD`` = 5
     commands of each with Eq. (10) (all chosen on broad-val) unless ``M``, ``latent_scale`` or
     ``checked`` is given."""
