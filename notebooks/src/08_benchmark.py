@@ -379,26 +379,27 @@ viz_gen.draw_corrections(case, driven, labels);
 # 2.4 cm, most in scenes of five or six obstacles ("At scale, selected on the broad family").
 #
 # One lever did move them without new data: the candidates.  Chapter 06 shows that one Euler step
-# sends every latent of the bank to the conditional mean, so on the paper's family eight
-# candidates choose no better than two.  The broad policy's one-step candidates are not all one,
-# and the selector of Eq. (10) can use the difference: on broad-val 1500..3499, eight candidates
-# instead of two gave 1844 successes and 81 collisions against 1823 and 112 (sixteen did no
-# better), so `pierflow-broad` draws `M_BROAD = 8` ("How many candidates the broad policy draws"
-# in the record).  The paper family's PIER-Flow keeps the paper's two, and the table above has the
-# broad rows with eight.  With eight different candidates the selector does choose, yet a wider
-# margin in its obstacle term (0.3-0.6 m against d_safe's 0.2 m) moved the collisions by four at
-# most ("The broad selector's margin").  Scoring 5 commands of each candidate (0.25 s) instead of
-# the 2 that run gave 1850 successes and 79 collisions against 1840 and 86 on broad-val
-# 5500..7499, so `pierflow-broad` scores `CHECKED_BROAD = 5` ("How far ahead the broad selector
-# looks"); the whole chunk, 20 commands, did worse (1838 and 99).
+# sends every latent of the bank to the conditional mean, so on the paper's family eight candidates
+# choose no better than two.  The broad policy's one-step candidates are not all one, and the
+# selector of Eq. (10) can use the difference: on broad-val 1500..3499, eight candidates instead of
+# two gave 1844 successes and 81 collisions against 1823 and 112 (sixteen did no better), so
+# `pierflow-broad` drew eight ("How many candidates the broad policy draws" in the record).  The
+# paper family's PIER-Flow keeps the paper's two.  With eight different candidates the selector does
+# choose, yet a wider margin in its obstacle term (0.3-0.6 m against d_safe's 0.2 m) moved the
+# collisions by four at most ("The broad selector's margin").  Scoring 5 commands of each candidate
+# (0.25 s) instead of the 2 that run gave 1850 successes and 79 collisions against 1840 and 86 on
+# broad-val 5500..7499, so `pierflow-broad` scores `CHECKED_BROAD = 5` ("How far ahead the broad
+# selector looks"); the whole chunk, 20 commands, did worse (1838 and 99).
 #
 # The largest step came from the bank itself.  Its rows are N(0, I), the noise of training, and one
 # Euler step brings them close together, while the collisions are grazes of a few centimetres.
-# Drawn twice as wide (`latent_scale = 2`, the first
-# row still the noise mean), the bank gave 1875 successes and 36 collisions against 1855 and 74 on
-# broad-val 7500..9499, and no fewer successes on the paper's val cases (1955 against 1953); three
-# times as wide cost 133 successes, by timeouts ("How wide the broad policy's latent bank is").
-# `pierflow-broad` draws from a bank of std `LATENT_SCALE_BROAD = 2`: the table above.
+# Drawn twice as wide (`latent_scale = 2`, the first row still the noise mean), the bank gave 1875
+# successes and 36 collisions against 1855 and 74 on broad-val 7500..9499, and no fewer successes on
+# the paper's val cases (1955 against 1953); three times as wide cost 133 successes, by timeouts
+# ("How wide the broad policy's latent bank is").  `pierflow-broad` draws from a bank of std
+# `LATENT_SCALE_BROAD = 2`.  From it, 24 candidates gave 1876 successes and 26 collisions against
+# eight's 1869 and 32 on broad-val 9500..11499 ("How many candidates, from the wider bank"):
+# `M_BROAD = 24`, the table above.
 
 # %% [markdown]
 # ### Your own scenario
