@@ -15,7 +15,14 @@ from pierflow.policies import ort_backend
 from pierflow.policies.flow import FlowPolicy, flow_losses, latent_bank
 from pierflow.policies.networks import CheckpointError, count_parameters, load_checkpoint, save_checkpoint
 from pierflow.policies.pierflow_controller import DEFAULT_BACKEND, PierFlowController, make_controller
-from pierflow.policies.selector import W_LIMIT, W_OBS, feasibility_cost, feasibility_cost_single, select
+from pierflow.policies.selector import (
+    W_LIMIT,
+    W_OBS,
+    choose,
+    feasibility_cost,
+    feasibility_cost_single,
+    select,
+)
 
 
 def _model(kind="pierflow", seed=0):
@@ -258,6 +265,28 @@ def test_selector_picks_the_safe_candidate():
         pytest.approx(W_LIMIT * 1.0 * 2)
     # ties go to the noise-mean candidate (index 0)
     assert select(np.stack([back, back]), threats, np.zeros(2))[0] == 0
+
+
+def test_choose_breaks_a_tie_by_index_or_nearest_the_noise_mean():
+    mean = np.tile([1.0, 0.0, 0.0], (H, 1))
+    far, near = mean + 0.5, mean + 0.1
+    cands = np.stack([mean, far, near])
+    assert choose([1.0, 0.0, 0.0], cands) == 1                  # the paper's argmin: the lowest index
+    assert choose([1.0, 0.0, 0.0], cands, "nearest") == 2       # the tied chunk nearest candidate 0
+    assert choose([0.0, 0.0, 0.0], cands, "nearest") == 0       # candidate 0 itself when it ties
+    assert choose([1.0, 0.5, 0.7], cands, "nearest") == 1       # no tie: the argmin either way
+    batch = np.stack([cands, cands[[0, 2, 1]]])
+    assert choose(np.array([[1.0, 0, 0], [1.0, 0, 0]]), batch, "nearest").tolist() == [2, 1]
+    with pytest.raises(ValueError, match="tie"):
+        choose([0.0], cands[:1], "random")
+    m = _model()
+    sim = BatchSim([sample(i, "eval") for i in range(4)])
+    ctrl = PierFlowController(m, M=6, latent_scale=3.0, tie="nearest")
+    view = sim.view()
+    single = np.stack([ctrl.plan(view.item(i)).chunk for i in range(4)])
+    assert np.allclose(ctrl.plan_batch(view), single, atol=1e-5)
+    with pytest.raises(ValueError, match="tie"):
+        PierFlowController(m, tie="first")
 
 
 def test_selector_predicts_obstacles_at_their_own_velocity():

@@ -39,7 +39,7 @@ from ..env.controller import Controller, Plan, View
 from . import ort_backend
 from .flow import FlowPolicy, latent_bank
 from .networks import CheckpointError, checkpoint_paths, load_checkpoint
-from .selector import feasibility_cost, feasibility_cost_single
+from .selector import TIES, choose, feasibility_cost, feasibility_cost_single
 
 BACKENDS = ort_backend.BACKENDS                 # the names every learned controller takes
 DEFAULT_BACKEND = ort_backend.DEFAULT_BACKEND   # what "auto" picks when onnxruntime is installed
@@ -55,8 +55,9 @@ class PierFlowController(Controller):
     executed per chunk, ``checked`` the commands of each candidate that Eq. (10) scores (default
     ``E``, the paper's: only those run before the next replanning), ``latent_seed`` the seed of the
     fixed bank, ``latent_scale`` the standard deviation of its rows m >= 1 (default 1, the N(0, I)
-    of training; row 0 stays the noise mean), ``use_selector=False`` always returns the noise-mean
-    candidate.  ``threads`` (default 1) is the torch intra-op thread count
+    of training; row 0 stays the noise mean), ``tie`` how the selector breaks a tie of the least
+    cost (``selector.choose``: ``"index"``, the paper's argmin, or ``"nearest"`` to the noise-mean
+    candidate), ``use_selector=False`` always returns the noise-mean candidate.  ``threads`` (default 1) is the torch intra-op thread count
     used for single queries (``plan``, ``network_forward``; restored afterwards): on a busy 2-core
     machine a second thread made a decision 10-20 times slower.
     """
@@ -67,7 +68,7 @@ class PierFlowController(Controller):
     def __init__(self, model: FlowPolicy, M: int = M_DEFAULT, k: int = 1, E: int = E_DEFAULT,
                  latent_seed: int = 0, use_selector: bool = True, name: str | None = None,
                  backend: str = "torch", threads: int | None = 1, margin: float = SELECT_MARGIN,
-                 checked: int | None = None, latent_scale: float = 1.0):
+                 checked: int | None = None, latent_scale: float = 1.0, tie: str = "index"):
         checked = E if checked is None else checked
         if M < 1 or k < 1 or E < 1 or checked < 1:
             raise ValueError(f"PierFlowController: M, k, E and checked must be >= 1 "
@@ -75,6 +76,9 @@ class PierFlowController(Controller):
         if not float(latent_scale) > 0:
             raise ValueError(f"PierFlowController: latent_scale must be > 0 (got {latent_scale})")
         self.latent_scale = float(latent_scale)
+        if tie not in TIES:
+            raise ValueError(f"PierFlowController: tie must be one of {', '.join(TIES)} (got {tie!r})")
+        self.tie = tie
         self.network = model.cpu().eval()
         self.M, self.k, self.E = int(M), int(k), int(E)
         self.execute_steps = self.E
@@ -184,7 +188,7 @@ class PierFlowController(Controller):
         cand = self._single(view.obs).reshape(self.M, self._H, 3) * self._inv_gamma
         if self.use_selector and self.M > 1:
             costs = feasibility_cost_single(cand, view.threats, view.obs[3:5], self.checked, DT, self.margin)
-            chosen = costs.index(min(costs))
+            chosen = costs.index(min(costs)) if self.tie == "index" else int(choose(costs, cand, self.tie))
         else:
             costs, chosen = [0.0] * self.M, 0
         return Plan(chunk=cand[chosen], t=float(view.t), dt=DT,
@@ -194,8 +198,8 @@ class PierFlowController(Controller):
         """Chunks ``(N, H, 3)`` for a batched view: ONE batched forward over N * M rows."""
         cand = self.candidates(view.obs)                                   # (N, M, H, 3)
         if self.use_selector and self.M > 1:
-            chosen = feasibility_cost(cand, view.threats, view.obs[:, 3:5], self.checked, DT,
-                                     self.margin).argmin(-1)
+            costs = feasibility_cost(cand, view.threats, view.obs[:, 3:5], self.checked, DT, self.margin)
+            chosen = choose(costs, cand, self.tie)
         else:
             chosen = np.zeros(len(cand), int)
         return cand[np.arange(len(cand)), chosen]
@@ -230,7 +234,7 @@ def make_controller(checkpoint=None, M: int = M_DEFAULT, k: int = 1, E: int = E_
 
     Keywords: ``M``, ``k``, ``E``, ``latent_seed``, ``use_selector``, ``margin`` (the selector's,
     default d_safe), ``checked`` (the commands Eq. (10) scores, default ``E``), ``latent_scale``
-    (the std of the bank's rows, default 1), ``backend``
+    (the std of the bank's rows, default 1), ``tie`` (``"index"`` or ``"nearest"``), ``backend``
     (default ``"auto"``: ``DEFAULT_BACKEND`` when onnxruntime is installed, else torch; see the
     module docstring), ``name``.
     """

@@ -117,6 +117,27 @@ def feasibility_cost_single(chunks, threats, ego_v, E: int = E, dt: float = DT,
     return out
 
 
+TIES = ("index", "nearest")   # how choose() breaks a tie of the least cost
+
+
+def choose(costs, chunks, tie: str = "index") -> np.ndarray:
+    """The argmin of Eq. (10)'s ``costs (..., M)`` over the candidates ``chunks (..., M, H, 3)``.
+
+    ``tie="index"`` (the paper's argmin) gives a tie to the lowest index, i.e. the noise-mean
+    candidate when it is among them; ``"nearest"`` gives it to the tied candidate whose chunk lies
+    nearest (squared distance over the whole chunk) to candidate 0, the noise mean's.
+    """
+    costs = np.asarray(costs, dtype=float)
+    if tie == "index":
+        return np.argmin(costs, axis=-1)
+    if tie != "nearest":
+        raise ValueError(f"tie must be one of {', '.join(TIES)}, got {tie!r}")
+    c = np.asarray(chunks)
+    dist = ((c - c[..., :1, :, :]) ** 2).sum((-1, -2))
+    tied = costs <= costs.min(-1, keepdims=True)
+    return np.argmin(np.where(tied, dist, np.inf), axis=-1)
+
+
 def select(chunks, threats, ego_v=None, E: int = E, dt: float = DT, margin: float = SELECT_MARGIN):
     """``(index, costs)``: the argmin candidate of Eq. (10) (first one on ties) and all costs."""
     costs = feasibility_cost(chunks, threats, ego_v, E, dt, margin)
