@@ -43,6 +43,8 @@ CHECKED_BROAD = 5     # commands of each candidate its selector scores (Eq. 10),
                       # (book/trials.md, "How far ahead the broad selector looks"); elsewhere E
 LATENT_SCALE_BROAD = 2.0  # std of its latent bank's rows m >= 1, chosen on broad-val and the paper's val
                           # cases (book/trials.md, "How wide the broad policy's latent bank is"); elsewhere 1
+TIE_BROAD = "nearest"   # its selector's tie goes to the chunk nearest the noise mean's (book/trials.md,
+                        # "Which candidate a tie goes to"); elsewhere the paper's lowest index
 SELECT_MARGIN = D_SAFE  # inflated safety margin used by the feasibility selector [m]
 
 # --- observation dummies (our choice, documented in pierflow.env.observation) ------------------

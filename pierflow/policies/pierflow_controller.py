@@ -32,7 +32,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..config import CHECKED_BROAD, CHECKPOINT_DIR, DT, LATENT_SCALE_BROAD, M_BROAD, SELECT_MARGIN
+from ..config import CHECKED_BROAD, CHECKPOINT_DIR, DT, LATENT_SCALE_BROAD, M_BROAD, SELECT_MARGIN, TIE_BROAD
 from ..config import E as E_DEFAULT
 from ..config import M as M_DEFAULT
 from ..env.controller import Controller, Plan, View
@@ -262,12 +262,13 @@ def make_fp32(checkpoint=None, **kw) -> PierFlowController:
 def make_broad(checkpoint=None, **kw) -> PierFlowController:
     """``load_controller("pierflow-broad")``: the same recipe trained on the ``broad`` family's
     expert data (``reproduce --profile broad``; chapter 08), drawing ``M_BROAD`` = 24 candidates per
-    decision from a bank of std ``LATENT_SCALE_BROAD`` = 2 and scoring ``CHECKED_BROAD`` = 5
-    commands of each with Eq. (10) (all chosen on broad-val) unless ``M``, ``latent_scale`` or
-    ``checked`` is given."""
+    decision from a bank of std ``LATENT_SCALE_BROAD`` = 2, scoring ``CHECKED_BROAD`` = 5 commands
+    of each with Eq. (10) and giving a tie to the chunk nearest the noise mean's (``TIE_BROAD``),
+    all chosen on val, unless ``M``, ``latent_scale``, ``checked`` or ``tie`` is given."""
     kw.setdefault("M", M_BROAD)
     kw.setdefault("checked", CHECKED_BROAD)
     kw.setdefault("latent_scale", LATENT_SCALE_BROAD)
+    kw.setdefault("tie", TIE_BROAD)
     return _reference("pierflow-broad", checkpoint, **kw)
 
 

@@ -35,13 +35,13 @@ def _shield_config(names) -> dict:
 
 
 def _candidates_config(name: str) -> dict:
-    """``{"M": M_BROAD, "checked": CHECKED_BROAD, "latent_scale": LATENT_SCALE_BROAD}`` for a step
-    that runs ``pierflow-broad`` (with or without the filter), whose candidates and selector are
-    not the paper's, so that a new setting rebuilds its rows; ``{}`` otherwise."""
-    from ..config import CHECKED_BROAD, LATENT_SCALE_BROAD, M_BROAD
+    """The candidate and selector settings of ``pierflow-broad`` (``config.M_BROAD``, ``CHECKED_BROAD``,
+    ``LATENT_SCALE_BROAD``, ``TIE_BROAD``) for a step that runs it, with or without the filter:
+    they are not the paper's, and a new setting must rebuild its rows; ``{}`` otherwise."""
+    from ..config import CHECKED_BROAD, LATENT_SCALE_BROAD, M_BROAD, TIE_BROAD
     if unshielded(name) != "pierflow-broad":
         return {}
-    return {"M": M_BROAD, "checked": CHECKED_BROAD, "latent_scale": LATENT_SCALE_BROAD}
+    return {"M": M_BROAD, "checked": CHECKED_BROAD, "latent_scale": LATENT_SCALE_BROAD, "tie": TIE_BROAD}
 
 
 def shipped_hash(model: str) -> str | None:
