@@ -399,7 +399,11 @@ viz_gen.draw_corrections(case, driven, labels);
 # ("How wide the broad policy's latent bank is").  `pierflow-broad` draws from a bank of std
 # `LATENT_SCALE_BROAD = 2`.  From it, 24 candidates gave 1876 successes and 26 collisions against
 # eight's 1869 and 32 on broad-val 9500..11499 ("How many candidates, from the wider bank"):
-# `M_BROAD = 24`, the table above.
+# `M_BROAD = 24`.  With more candidates, the selector more often finds several that cost nothing;
+# giving such a tie to the one nearest the noise mean's chunk instead of the lowest index
+# (`tie = "nearest"`, `TIE_BROAD`) removed timeouts on both families: 1879 and 1948 successes
+# against 1868 and 1942 on broad-val and the paper's val cases ("Which candidate a tie goes to").
+# The table above has the policy with all four settings.
 
 # %% [markdown]
 # ### Your own scenario
