@@ -209,6 +209,8 @@ def test_each_shielded_controller_gets_its_own_settings(monkeypatch):
     from pierflow.reproduce.stages import _shield_config
     assert _shield_config(["pierflow-shielded", "bc-shielded"]) == {"shield": shield.DEFAULTS}
     assert _shield_config(["bc-broad-shielded"]) == {"shield": shield.BROAD}
+    assert _shield_config(["pierflow-broad-shielded"]) == {"shield": shield.BROAD_FLOW} != {"shield": shield.BROAD}
+    assert registry.load_controller("pierflow-broad-shielded", backend="torch").margin == 0.0
     other = {"margin": 0.1, "alpha": 4.0}
     monkeypatch.setitem(shield.SETTINGS, "bc-broad", other)
     ctrl = registry.load_controller("bc-broad-shielded")

@@ -43,7 +43,10 @@ DEFAULTS = {"margin": 0.05, "alpha": 8.0}
 # the broad family's policies: chosen on broad-val 500..2499 by the same rule (the record of trials, "The
 # safety filter's settings for the broad policies"); no setting was admissible, this one has no collision
 BROAD = {"margin": 0.02, "alpha": 1.0}
-SETTINGS = {"pierflow-broad": BROAD, "bc-broad": BROAD}
+# pierflow-broad with its own selector (24 candidates, bank std 2, ...): chosen again on broad-val
+# 17000..18999 by the same rule ("The safety filter's settings for the shipped broad selector")
+BROAD_FLOW = {"margin": 0.0, "alpha": 1.0}
+SETTINGS = {"pierflow-broad": BROAD_FLOW, "bc-broad": BROAD}
 
 
 def settings_for(name: str) -> dict:
