@@ -300,7 +300,9 @@ if gen_table is not None:
 # Their filter has settings of its own, chosen on broad-val (margin 0.02 m, alpha 1 /s,
 # `shield.BROAD`): no setting there was both free of collisions and as successful as the bare
 # policy, so the rule took the one without collisions, a filter that keeps away early and trades
-# collisions for timeouts.
+# collisions for timeouts.  Chosen again for the broad PIER-Flow's own selector (below), the same
+# rule took margin 0 m, alpha 1 /s (`shield.BROAD_FLOW`; "The safety filter's settings for the
+# shipped broad selector").
 
 # %%
 if gen_table is not None:
