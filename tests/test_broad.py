@@ -158,11 +158,13 @@ def test_the_broad_profile_runs_end_to_end_and_ships(tmp_path):
     from pierflow import reproduce
     from pierflow.policies.networks import load_checkpoint
     from pierflow.reproduce import manifest
-    over = {"rollouts": 3, "epochs": 1, "select": "val", "closed_loop_every": 0, "closed_loop_cases": 0,
-            "patience": 0, "episodes": 2, "controllers": ["goal", "pierflow-broad", "bc-broad-shielded"]}
+    over = {"rollouts": 3, "paper_rollouts": 2, "epochs": 1, "select": "val", "closed_loop_every": 0,
+            "closed_loop_cases": 0, "patience": 0, "episodes": 2,
+            "controllers": ["goal", "pierflow-broad", "bc-broad-shielded"]}
     records = reproduce.run("broad", root=tmp_path / "r", overrides=over, log=lambda *a: None)
-    assert {"collect-broad", "train-pierflow-broad", "pack-bc-broad", "bench-broad-goal",
+    assert {"collect-broad", "collect", "mixed-broad", "train-pierflow-broad", "pack-bc-broad", "bench-broad-goal",
             "bench-paper-pierflow-broad", "generalisation"} <= set(records)
+    assert records["pack-pierflow-broad"]["step"] == "pack-pierflow-broad-mixed"     # the default: both datasets
     meta_family = json.loads((tmp_path / "r").joinpath(
         records["train-pierflow-broad"]["outputs"]["config"]).read_text())["training"]["selection"]
     assert meta_family.get("closed_loop_family", "broad-val") == "broad-val"

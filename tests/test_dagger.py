@@ -79,7 +79,7 @@ def test_the_broad_profile_with_a_dagger_round(tmp_path):
     """collect -> the driver trained and packed -> dagger-broad -> aggregate-broad -> both models on
     the union; what --ship would copy as pierflow-broad is the model trained on the union."""
     from pierflow import reproduce
-    over = {"rollouts": 3, "dagger": 2, "epochs": 1, "select": "val", "closed_loop_every": 0,
+    over = {"rollouts": 3, "paper_rollouts": 0, "dagger": 2, "epochs": 1, "select": "val", "closed_loop_every": 0,
             "closed_loop_cases": 0, "patience": 0, "episodes": 2, "controllers": ["goal", "pierflow-broad"]}
     records = reproduce.run("broad", root=tmp_path / "r", overrides=over, log=lambda *a: None)
     assert {"driver-pack-pierflow-broad", "dagger-broad", "aggregate-broad"} <= set(records)
@@ -93,13 +93,15 @@ def test_the_broad_profile_with_a_dagger_round(tmp_path):
 
 def test_the_broad_profile_with_the_papers_rollouts(tmp_path):
     """collect-broad and the paper profile's collect -> mixed-broad (merge --mixed) -> both models on the
-    union; the paper's data is the full profile's own collect step, and dagger does not combine with it."""
+    union (the profile's default); the paper's data is the full profile's own collect step, and dagger
+    does not combine with it."""
     from pierflow import reproduce
     from pierflow.expert import dataset as dsmod
     from pierflow.reproduce import stages
     over = {"rollouts": 2, "paper_rollouts": 2, "epochs": 1, "select": "val", "closed_loop_every": 0,
             "closed_loop_cases": 0, "patience": 0, "episodes": 2, "controllers": ["goal", "pierflow-broad"]}
-    records = reproduce.run("broad", root=tmp_path / "r", overrides=over, log=lambda *a: None, only="train")
+    records = reproduce.run("broad", root=tmp_path / "r", overrides={**over, "select_on": ""}, log=lambda *a: None,
+                            only="train")
     full = {**reproduce._settings("full", {"rollouts": 2}), "family": "paper"}
     assert records["collect"]["hash"] == stages.collect_step(tmp_path / "r", full).hash
     assert records["pack-pierflow-broad"]["step"] == "pack-pierflow-broad-mixed"
@@ -109,8 +111,7 @@ def test_the_broad_profile_with_the_papers_rollouts(tmp_path):
     trained = json.loads((tmp_path / "r").joinpath(records["train-pierflow-broad"]["outputs"]["config"]).read_text())
     assert records["train-pierflow-broad"]["config"]["closed_loop_family"] == "broad-val+val"
     assert trained["training"]["selection"]["closed_loop_family"] == "broad-val+val"   # the trainer agrees
-    named = reproduce.run("broad", root=tmp_path / "r", overrides={**over, "select_on": "broad-val"},
-                          log=lambda *a: None, only="train")
+    named = reproduce.run("broad", root=tmp_path / "r", overrides=over, log=lambda *a: None, only="train")
     assert named["train-pierflow-broad"]["config"]["closed_loop_family"] == "broad-val"
     assert "--closed-loop-family broad-val" in named["train-pierflow-broad"]["command"]
     kept = json.loads((tmp_path / "r").joinpath(named["train-pierflow-broad"]["outputs"]["config"]).read_text())
@@ -118,7 +119,7 @@ def test_the_broad_profile_with_the_papers_rollouts(tmp_path):
     assert named["train-pierflow-broad"]["hash"] != records["train-pierflow-broad"]["hash"]
     with pytest.raises(PierflowError, match="select_on=eval: 'eval' is not a val range; use val or broad-val"):
         reproduce.run("broad", root=tmp_path / "r", overrides={**over, "select_on": "eval"}, log=lambda *a: None)
-    with pytest.raises(PierflowError, match="do not combine"):
+    with pytest.raises(PierflowError, match="do not combine.*add --set paper_rollouts=0"):
         reproduce.run("broad", root=tmp_path / "r", overrides={**over, "dagger": 2}, log=lambda *a: None)
 
 
@@ -133,16 +134,16 @@ def test_merge_refuses_two_families_unless_mixed(tmp_path):
 
 
 def test_the_default_broad_profile_keeps_the_shipped_step_hashes():
-    """``dagger = 0`` (the default) builds the steps the shipped broad manifest records."""
+    """The default settings build the steps the shipped broad manifest records."""
     from pierflow import reproduce
-    from pierflow.reproduce import manifest, stages
+    from pierflow.reproduce import broad, manifest, stages
     if not manifest.MANIFEST_BROAD.exists():
         pytest.skip("no broad run shipped")
     shipped = {s["step"]: s["hash"] for s in json.loads(manifest.MANIFEST_BROAD.read_text())["steps"]}
     cfg = reproduce._settings("broad", None)
-    data = stages.collect_step("r", cfg)
-    assert data.hash == shipped["collect-broad"]
-    assert stages.train_step("r", cfg, "pierflow", data.hash, "d").hash == shipped["train-pierflow-broad"]
+    assert stages.collect_step("r", cfg).hash == shipped["collect-broad"]
+    for kind in broad.MODELS:
+        assert broad.planned_train_step("r", cfg, kind).hash == shipped[f"train-{kind}-broad"]
 
 
 @pytest.mark.parametrize("name", ["reproduce_broad.json", "reproduce_full.json"])
@@ -163,16 +164,15 @@ def test_restore_seeds_the_shipped_steps_a_run_then_reuses(tmp_path):
 
     from pierflow import reproduce
     from pierflow.config import DATA_DIR
-    from pierflow.reproduce import ReproduceError, manifest, stages
+    from pierflow.reproduce import ReproduceError, broad, manifest
     from pierflow.reproduce.steps import Step
     if not manifest.MANIFEST_BROAD.exists():
         pytest.skip("no broad run shipped")
     root = tmp_path / "r"
     manifest.restore(root, ["train-pierflow-broad", "pack-pierflow-broad"], "broad", log=lambda *a: None)
     cfg = reproduce._settings("broad", None)
-    data = stages.collect_step(root, cfg)
-    train = stages.train_step(root, cfg, "pierflow", data.hash, "d")
-    pack = Step(root, "pack-pierflow-broad", {"model": train.hash, "dtype": cfg["storage"]})
+    train = broad.planned_train_step(root, cfg, "pierflow")
+    pack = Step(root, "pack-pierflow-broad" + broad.MIXED_TAG, {"model": train.hash, "dtype": cfg["storage"]})
     assert train.done and pack.done
     load_controller("pierflow-broad", checkpoint=pack.record()["outputs"]["checkpoint"])
     with pytest.raises(ReproduceError, match="not a step"):

@@ -259,9 +259,10 @@ draw_scenario_grid(scenarios.suite("broad-eval", 6), cols=6, size=2.6);
 # threats, so a goal "to the left" is a goal to the left wherever the robot stands), but in the paper's
 # family every goal lies dead ahead, so "to the left" was never in the data.
 #
-# `python -m pierflow reproduce --profile broad` (`data/results/reproduce_broad.json`) collects 2000
-# expert rollouts on `broad-train`, trains PIER-Flow and BC-MLP on them with the shipped recipe
-# (checkpoints chosen on `broad-val`), and runs every controller on 1000 cases of each family:
+# `python -m pierflow reproduce --profile broad` (`data/results/reproduce_broad.json`) collects 4000
+# expert rollouts on `broad-train`, puts the paper's own 2000 beside them, trains PIER-Flow and BC-MLP
+# on the union with the shipped recipe (checkpoints chosen on `broad-val`), and runs every
+# controller on 1000 cases of each family:
 # `data/results/generalisation.json`.  The two new policies are `load_controller("pierflow-broad")`
 # and `load_controller("bc-broad")`; their weights are stored in int8, one scale per row
 # (`pierflow.policies.storage`), to keep the repository small.
@@ -353,8 +354,9 @@ viz_gen.draw_corrections(case, driven, labels);
 # Those labels are training data that no expert episode contains: the moments just before a
 # collision, and what to do there.  `python -m pierflow dagger --driver CHECKPOINT` collects them (every
 # driven episode is kept, whatever its outcome), `python -m pierflow merge` joins them to the expert's
-# episodes, and `reproduce --profile broad --set dagger=2000` runs one round end to end: the PIER-Flow
-# of the 2000 expert episodes drives 2000 more, and both policies are trained again on the union.
+# episodes, and `reproduce --profile broad --set rollouts=2000 --set paper_rollouts=0 --set dagger=2000`
+# runs one round end to end: the PIER-Flow of the 2000 expert episodes drives 2000 more, and both
+# policies are trained again on the union.
 # Run once with its rule fixed beforehand (the record of trials, "The expert's corrections on the
 # policy's own states: DAgger"), one round did not beat twice the expert's own data: on broad-val
 # 500..1499 it reached 936 successes and 31 collisions in float32 against 943 and 29, and stored in
@@ -363,14 +365,15 @@ viz_gen.draw_corrections(case, driven, labels);
 # data in ways the expert's own episodes never did.
 #
 # The broad policy also loses a little on the paper's own cases, whose kind is rare in the broad
-# data.  `reproduce --profile broad --set paper_rollouts=2000` puts the paper's 2000 expert rollouts
-# beside the broad ones (`merge --mixed`) and trains both policies on the union.  Run once under its
-# rule (the record, "The paper's episodes beside the broad ones"), it did better on broad-val
-# (941 successes and 34 collisions against the shipped model's 926 and 46) but stayed 16 successes
+# data.  The first broad policies learned from 2000 broad rollouts alone; `reproduce --profile broad
+# --set rollouts=2000 --set paper_rollouts=0` trains them again.  The paper's 2000 expert rollouts
+# beside the broad ones (`merge --mixed`), the union trained on once under its rule (the record,
+# "The paper's episodes beside the broad ones"), did better on broad-val (941 successes and 34
+# collisions against the 2000-rollout model's 926 and 46) but stayed 16 successes
 # below the paper-family PIER-Flow on the paper's val cases (974 against 990), mostly by timeouts:
 # more data of the right kind helps the broad family, yet the one network is slower on the narrow one.
 # With 4000 broad rollouts beside the paper's 2000 ("Both kinds of data at scale") it came closest
-# yet on broad-val, 953 successes and 18 collisions against the expert's 965 and 9, and still 15
+# yet on broad-val with the paper's two candidates, 953 successes and 18 collisions against the expert's 965 and 9, and still 15
 # successes short on the paper's val cases.  Twice that again (8000 and 4000), with the
 # checkpoint chosen on the val cases of both families, kept the paper's family (977 against the
 # paper-family PIER-Flow's 983) but chose an early epoch that had not yet learned the broad one
@@ -405,7 +408,12 @@ viz_gen.draw_corrections(case, driven, labels);
 # giving such a tie to the one nearest the noise mean's chunk instead of the lowest index
 # (`tie = "nearest"`, `TIE_BROAD`) removed timeouts on both families: 1879 and 1948 successes
 # against 1868 and 1942 on broad-val and the paper's val cases ("Which candidate a tie goes to").
-# The table above has the policy with all four settings.
+#
+# Those four settings were chosen on the 2000-rollout model.  The 4000 + 2000 model that had missed
+# its rule at the paper's selector was then judged with them, on val cases no trial had used
+# ("The half-scale data with the shipped selector"): 1877 successes and 22 collisions against the
+# 2000-rollout model's 1864 and 31 on broad-val 22000..23999, and 1964 against 1962 on the paper's
+# val cases.  It is the shipped `pierflow-broad`, and the table above has it with all four settings.
 
 # %% [markdown]
 # ### Your own scenario

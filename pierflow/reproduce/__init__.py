@@ -20,8 +20,9 @@ trained: a demonstration, not a result); ``full`` is the paper's scale (2000 exp
 the broad family and runs every controller on both families, with its own manifest
 ``data/results/reproduce_broad.json``.  ``--set key=value`` overrides one setting of a profile.
 ``--restore STEP`` seeds a step from the shipped manifest (its record and its shipped files,
-``manifest.restore``) so that a run reuses it: the DAgger round (``--set dagger=N``) starts from the
-shipped round-0 PIER-Flow that way instead of training it again.
+``manifest.restore``) so that a run reuses it: the broad rows are made again with the shipped broad
+models that way (``--restore train-pierflow-broad --restore pack-pierflow-broad`` ...) instead of
+training them again.
 """
 from __future__ import annotations
 

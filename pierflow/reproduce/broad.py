@@ -1,7 +1,8 @@
 """``reproduce --profile broad``: beyond the paper's family (chapter 08, "Beyond the family").
 
 collect-broad (the MPC expert, with its multi-start, on the ``broad-train`` range) ->
-dataset-info-broad -> train-pierflow-broad and train-bc-broad (the shipped recipe; each model
+dataset-info-broad -> collect (the paper's own 2000 rollouts, the full profile's step) -> mixed-broad
+(the two joined) -> train-pierflow-broad-mixed and train-bc-broad-mixed (the shipped recipe; each model
 selected by its closed loop on ``broad-val`` cases) -> pack-<model>-broad (the weights stored in
 ``STORAGE``, the form that is shipped and evaluated) -> one row per controller and family
 (``bench-broad-<controller>`` on ``broad-eval``, ``bench-paper-<controller>`` on the paper's
@@ -15,12 +16,13 @@ the expert's episodes becomes the driver (``driver-train-pierflow-broad``, ``dri
 expert labelling every state it reaches, ``aggregate-broad`` joins the two datasets, and both models
 are trained on the union (``train-<model>-broad-dagger``, ``pack-<model>-broad-dagger``).
 
-With ``--set paper_rollouts=N`` the full profile's ``collect`` step (N expert rollouts on the paper's
-``train`` range; N = 2000 is the very step of the paper's profile) joins the broad rollouts in
-``mixed-broad`` (``merge --mixed``), and both models are trained on the union
-(``train-<model>-broad-mixed``, ``pack-<model>-broad-mixed``), each selected by its closed loop on
-the val cases of both families (``broad-val+val``; ``--set select_on=broad-val`` names the range
-instead, as for any variant).  It does not combine with ``dagger``.
+By default (``rollouts`` 4000, ``paper_rollouts`` 2000, ``select_on`` broad-val) the full profile's
+``collect`` step (the paper's expert rollouts on its ``train`` range; 2000 is the very step of the
+paper's profile) joins the broad rollouts in ``mixed-broad`` (``merge --mixed``), and both models
+are trained on the union (``train-<model>-broad-mixed``, ``pack-<model>-broad-mixed``), each selected
+by its closed loop on broad-val.  ``--set paper_rollouts=0`` trains on the broad rollouts alone;
+``--set select_on=`` (empty) scores the closed loop on the val cases of both families
+(``broad-val+val``).  The paper's rollouts do not combine with ``dagger``.
 
 ``--ship`` copies the broad checkpoints and the table into ``data/`` with the manifest
 ``data/results/reproduce_broad.json``.  The paper's ``full`` profile is untouched by any of it.
@@ -36,23 +38,25 @@ FAMILIES = {"broad": "broad-eval", "paper": "eval"}    # the generalisation tabl
 STORAGE = "int8"                          # pierflow.policies.storage: per-row int8 weights (data/ budget)
 DAGGER_TAG = "-dagger"                    # the step names of the models trained on the aggregate
 MIXED_TAG = "-mixed"                      # ... and of those trained on the broad and the paper's rollouts
+# the shipped models' data, chosen on val cases (book/trials.md, "The half-scale data with the shipped
+# selector"): 4000 broad rollouts and the paper's 2000 beside them, each model selected on broad-val
+BROAD_ROLLOUTS, PAPER_ROLLOUTS = 4000, 2000
 
 
 def settings(full: dict, table_rows) -> dict:
     """The broad profile: the full profile's recipe on the broad family, every row on both families."""
     keep = ("collect_seed", "epochs", "ddpm_epochs", "batch_size", "lr", "train_seed", "ddpm_lr", "select",
             "closed_loop_every", "closed_loop_cases", "patience", "tau_zero_frac", "ema", "workers", "protocol")
-    return {"family": "broad", "rollouts": 2000, **{k: full[k] for k in keep},
+    return {"family": "broad", "rollouts": BROAD_ROLLOUTS, **{k: full[k] for k in keep},
             "controllers": [*table_rows, *BROAD_ROWS], "families": list(FAMILIES), "episodes": 1000,
-            "eval_seed": 0, "storage": STORAGE, "dagger": 0, "dagger_seed": 1, "paper_rollouts": 0,
-            "select_on": ""}
+            "eval_seed": 0, "storage": STORAGE, "dagger": 0, "dagger_seed": 1, "paper_rollouts": PAPER_ROLLOUTS,
+            "select_on": "broad-val"}
 
 
 def trained(root, cfg, profile, data_rec, log, tag: str = "") -> tuple[dict, dict]:
     """The broad models, each trained then packed: ``({role: record}, {"<kind>-broad": (checkpoint, hash)})``;
     the roles ``train-<kind>-broad`` and ``pack-<kind>-broad`` are what ``--ship`` copies."""
-    from ..policies.selection import val_range
-    select_on = cfg["select_on"] or (val_range({"families": ["broad-train", "train"]}) if tag == MIXED_TAG else None)
+    select_on = _select_on(cfg, tag)
     records, models = {}, {}
     for kind in MODELS:
         rec = stages.train(root, cfg, profile, kind, data_rec, log, tag, select_on)
@@ -61,6 +65,26 @@ def trained(root, cfg, profile, data_rec, log, tag: str = "") -> tuple[dict, dic
         records[f"pack-{kind}-broad"] = packed
         models[f"{kind}-broad"] = (packed["outputs"]["checkpoint"], packed["hash"])
     return records, models
+
+
+def _select_on(cfg, tag: str) -> str | None:
+    """The val ranges of the closed loop that selects a model (``--set select_on``); unnamed, a model
+    trained on the paper's rollouts too is scored on the val cases of both families."""
+    from ..policies.selection import val_range
+    return cfg["select_on"] or (val_range({"families": ["broad-train", "train"]}) if tag == MIXED_TAG else None)
+
+
+def planned_train_step(root, cfg, kind: str) -> Step:
+    """The step ``train-<kind>-broad`` that ``run`` trains for ``cfg`` without DAgger, found without
+    building anything (its folder and hash): on the broad rollouts, or with ``paper_rollouts`` on
+    their union with the paper's (``mixed-broad``)."""
+    data = stages.collect_step(root, cfg)
+    if not cfg["paper_rollouts"]:
+        return stages.train_step(root, cfg, kind, data.hash, data.dir / "dataset.npz", "", _select_on(cfg, ""))
+    paper = stages.collect_step(root, {**cfg, "family": "paper", "rollouts": cfg["paper_rollouts"]})
+    union = Step(root, "mixed-broad", {"broad": data.hash, "paper": paper.hash})
+    return stages.train_step(root, cfg, kind, union.hash, union.dir / "dataset.npz", MIXED_TAG,
+                             _select_on(cfg, MIXED_TAG))
 
 
 def pack(root, cfg, kind: str, train_rec: dict, log, tag: str = "") -> dict:
@@ -184,7 +208,9 @@ def run(root, cfg, profile, log, only=None) -> dict:
     """Every step of the profile (``only="train"``: up to the packed models); ``{step: record}``."""
     records, tag = {}, ""
     if cfg["dagger"] and cfg["paper_rollouts"]:
-        raise ReproduceError("--set dagger and --set paper_rollouts do not combine: set one of them")
+        raise ReproduceError("--set dagger and --set paper_rollouts do not combine: the profile trains on the "
+                             f"paper's {cfg['paper_rollouts']} rollouts beside the broad ones; for a DAgger round "
+                             "add --set paper_rollouts=0")
     from ..policies.selection import val_ranges_problem
     problem = cfg["select_on"] and val_ranges_problem(cfg["select_on"])
     if problem:
