@@ -81,8 +81,8 @@ def planned_train_step(root, cfg, kind: str) -> Step:
     data = stages.collect_step(root, cfg)
     if not cfg["paper_rollouts"]:
         return stages.train_step(root, cfg, kind, data.hash, data.dir / "dataset.npz", "", _select_on(cfg, ""))
-    paper = stages.collect_step(root, {**cfg, "family": "paper", "rollouts": cfg["paper_rollouts"]})
-    union = Step(root, "mixed-broad", {"broad": data.hash, "paper": paper.hash})
+    paper = stages.collect_step(root, _paper_cfg(cfg))
+    union = joined_step(root, "mixed-broad", {"broad": data.hash, "paper": paper.hash})
     return stages.train_step(root, cfg, kind, union.hash, union.dir / "dataset.npz", MIXED_TAG,
                              _select_on(cfg, MIXED_TAG))
 
@@ -141,11 +141,16 @@ def aggregate(root, expert_rec, dagger_rec, log) -> dict:
     return joined(root, "aggregate-broad", {"expert": expert_rec, "dagger": dagger_rec}, log)
 
 
+def joined_step(root, name: str, hashes: dict) -> Step:
+    """The step ``name`` that joins the datasets of the steps ``hashes`` (``{role: hash}``, in order)."""
+    return Step(root, name, hashes)
+
+
 def joined(root, name: str, recs: dict, log, mixed: bool = False) -> dict:
     """The step ``name``: the datasets of ``recs`` (``{role: record}``, in order) joined by ``merge``
     (``--mixed``: datasets of different families)."""
     parts = [r["outputs"]["dataset"] for r in recs.values()]
-    step = Step(root, name, {role: r["hash"] for role, r in recs.items()})
+    step = joined_step(root, name, {role: r["hash"] for role, r in recs.items()})
     out = step.dir / "dataset.npz"
     step.command = f"python -m pierflow merge {' '.join(parts)}{' --mixed' if mixed else ''} --out {out}"
 
@@ -161,11 +166,15 @@ def joined(root, name: str, recs: dict, log, mixed: bool = False) -> dict:
 def mixed(root, cfg, profile, broad_rec, log) -> tuple[dict, dict]:
     """The paper's expert rollouts beside the broad ones: ``({role: record}, the union's record)``.
     The paper's data is the full profile's own ``collect`` step (the same hash for the same count)."""
-    paper_cfg = {**cfg, "family": "paper", "rollouts": cfg["paper_rollouts"]}
-    records = {"collect": stages.collect(root, paper_cfg, profile, log, need_files=True)[0]}
+    records = {"collect": stages.collect(root, _paper_cfg(cfg), profile, log, need_files=True)[0]}
     records["mixed-broad"] = joined(root, "mixed-broad", {"broad": broad_rec, "paper": records["collect"]}, log,
                                     mixed=True)
     return records, records["mixed-broad"]
+
+
+def _paper_cfg(cfg) -> dict:
+    """The settings of the paper's collect step beside the broad one: ``paper_rollouts`` on its family."""
+    return {**cfg, "family": "paper", "rollouts": cfg["paper_rollouts"]}
 
 
 def shipped_model(name: str):
