@@ -267,6 +267,15 @@ def test_selector_picks_the_safe_candidate():
     assert select(np.stack([back, back]), threats, np.zeros(2))[0] == 0
 
 
+def _assert_batch_matches_single(model, tie):
+    """plan_batch chooses, for each robot, the chunk plan chooses for it alone, with this tie rule."""
+    sim = BatchSim([sample(i, "eval") for i in range(4)])
+    ctrl = PierFlowController(model, M=6, latent_scale=3.0, tie=tie)
+    view = sim.view()
+    single = np.stack([ctrl.plan(view.item(i)).chunk for i in range(4)])
+    assert np.allclose(ctrl.plan_batch(view), single, atol=1e-5)
+
+
 def test_choose_breaks_a_tie_by_index_or_nearest_the_noise_mean():
     mean = np.tile([1.0, 0.0, 0.0], (H, 1))
     far, near = mean + 0.5, mean + 0.1
@@ -280,13 +289,23 @@ def test_choose_breaks_a_tie_by_index_or_nearest_the_noise_mean():
     with pytest.raises(ValueError, match="tie"):
         choose([0.0], cands[:1], "random")
     m = _model()
-    sim = BatchSim([sample(i, "eval") for i in range(4)])
-    ctrl = PierFlowController(m, M=6, latent_scale=3.0, tie="nearest")
-    view = sim.view()
-    single = np.stack([ctrl.plan(view.item(i)).chunk for i in range(4)])
-    assert np.allclose(ctrl.plan_batch(view), single, atol=1e-5)
+    _assert_batch_matches_single(m, "nearest")
     with pytest.raises(ValueError, match="tie"):
         PierFlowController(m, tie="first")
+
+
+def test_choose_goal_gives_a_tie_to_the_chunk_that_ends_nearest_the_goal():
+    ahead, left, back = (np.tile(u, (H, 1)) for u in ([1.0, 0, 0], [0, 1.0, 0], [-1.0, 0, 0]))
+    cands = np.stack([back, ahead, left])
+    goal_ahead, goal_left = [2.0, 1.0, 0.0], [2.0, 0.0, 1.0]     # s_goal = [d_g, cos a_g, sin a_g]
+    assert choose([0.0, 0.0, 0.0], cands, "goal", goal_ahead) == 1
+    assert choose([0.0, 0.0, 0.0], cands, "goal", goal_left) == 2
+    assert choose([0.0, 1.0, 0.0], cands, "goal", goal_ahead) == 2    # only the tied chunks compete
+    batch = np.stack([cands, cands])
+    assert choose(np.zeros((2, 3)), batch, "goal", np.array([goal_ahead, goal_left])).tolist() == [1, 2]
+    with pytest.raises(ValueError, match="goal"):
+        choose([0.0, 0.0, 0.0], cands, "goal")
+    _assert_batch_matches_single(_model(), "goal")
 
 
 def test_selector_predicts_obstacles_at_their_own_velocity():

@@ -49,6 +49,11 @@ CONTRACT = "contract.json"
 CONTRACT_VERSION = 1
 CHECK_N = 256
 SAMPLE_DATASET = SAMPLE            # the shipped sample dataset (pierflow.expert.dataset)
+TIE_TEXT = {                       # how selector.choose breaks a tie of the least cost, per PierFlowController.tie
+    "index": "ties go to the lowest index (the noise-mean candidate)",
+    "nearest": "ties go to the tied chunk nearest candidate 0's (squared distance)",
+    "goal": "ties go to the tied chunk whose Eq. 2 rollout ends nearest the goal of S_t",
+}
 
 
 class ExportError(PierflowError):
@@ -167,9 +172,7 @@ def contract(ctrl, files: dict, model, checkpoint: dict, check: dict) -> dict:
                      "cost": "sum over the first E commands of W_LIMIT * (hinge^2 of |v_x|, |v_y| over V_MAX and "
                              "|omega| over W_MAX) + W_OBS * sum_j max(0, robot_radius + r_j + margin - |p_e - p_j(t_e)|)^2, "
                              "p_e rolled out with Eq. 2 from the body-frame origin",
-                     "choice": ("argmin; ties go to the lowest index (the noise-mean candidate)" if ctrl.tie == "index"
-                                else "argmin; ties go to the tied chunk nearest candidate 0's (squared distance)")
-                               + "; when disabled, candidate 0"},
+                     "choice": "argmin; " + TIE_TEXT[ctrl.tie] + "; when disabled, candidate 0"},
         "execution": {"execute_steps": ctrl.E, "replan": "after E commands (10 Hz planning, 20 Hz chassis)",
                       "chassis_limits": {"v_max_m_s": V_MAX, "w_max_rad_s": W_MAX}},
         "checkpoint": checkpoint,

@@ -36,6 +36,7 @@ from ..config import CHECKED_BROAD, CHECKPOINT_DIR, DT, LATENT_SCALE_BROAD, M_BR
 from ..config import E as E_DEFAULT
 from ..config import M as M_DEFAULT
 from ..env.controller import Controller, Plan, View
+from ..env.observation import GOAL
 from . import ort_backend
 from .flow import FlowPolicy, latent_bank
 from .networks import CheckpointError, checkpoint_paths, load_checkpoint
@@ -56,8 +57,8 @@ class PierFlowController(Controller):
     ``E``, the paper's: only those run before the next replanning), ``latent_seed`` the seed of the
     fixed bank, ``latent_scale`` the standard deviation of its rows m >= 1 (default 1, the N(0, I)
     of training; row 0 stays the noise mean), ``tie`` how the selector breaks a tie of the least
-    cost (``selector.choose``: ``"index"``, the paper's argmin, or ``"nearest"`` to the noise-mean
-    candidate), ``use_selector=False`` always returns the noise-mean candidate.  ``threads`` (default 1) is the torch intra-op thread count
+    cost (``selector.choose``: ``"index"``, the paper's argmin, ``"nearest"`` to the noise-mean
+    candidate, or ``"goal"`` to the chunk that ends nearest the goal), ``use_selector=False`` always returns the noise-mean candidate.  ``threads`` (default 1) is the torch intra-op thread count
     used for single queries (``plan``, ``network_forward``; restored afterwards): on a busy 2-core
     machine a second thread made a decision 10-20 times slower.
     """
@@ -188,7 +189,8 @@ class PierFlowController(Controller):
         cand = self._single(view.obs).reshape(self.M, self._H, 3) * self._inv_gamma
         if self.use_selector and self.M > 1:
             costs = feasibility_cost_single(cand, view.threats, view.obs[3:5], self.checked, DT, self.margin)
-            chosen = costs.index(min(costs)) if self.tie == "index" else int(choose(costs, cand, self.tie))
+            chosen = (costs.index(min(costs)) if self.tie == "index"
+                      else int(choose(costs, cand, self.tie, view.obs[GOAL])))
         else:
             costs, chosen = [0.0] * self.M, 0
         return Plan(chunk=cand[chosen], t=float(view.t), dt=DT,
@@ -199,7 +201,7 @@ class PierFlowController(Controller):
         cand = self.candidates(view.obs)                                   # (N, M, H, 3)
         if self.use_selector and self.M > 1:
             costs = feasibility_cost(cand, view.threats, view.obs[:, 3:5], self.checked, DT, self.margin)
-            chosen = choose(costs, cand, self.tie)
+            chosen = choose(costs, cand, self.tie, view.obs[:, GOAL])
         else:
             chosen = np.zeros(len(cand), int)
         return cand[np.arange(len(cand)), chosen]
@@ -234,7 +236,7 @@ def make_controller(checkpoint=None, M: int = M_DEFAULT, k: int = 1, E: int = E_
 
     Keywords: ``M``, ``k``, ``E``, ``latent_seed``, ``use_selector``, ``margin`` (the selector's,
     default d_safe), ``checked`` (the commands Eq. (10) scores, default ``E``), ``latent_scale``
-    (the std of the bank's rows, default 1), ``tie`` (``"index"`` or ``"nearest"``), ``backend``
+    (the std of the bank's rows, default 1), ``tie`` (``"index"``, ``"nearest"`` or ``"goal"``), ``backend``
     (default ``"auto"``: ``DEFAULT_BACKEND`` when onnxruntime is installed, else torch; see the
     module docstring), ``name``.
     """

@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 from ..config import CMD_LIMITS, DT, R_ROB, SELECT_MARGIN, V_MAX, W_MAX, E
+from ..env.kinematics import rollout
 
 W_LIMIT = 100.0   # weight of chassis-limit violations (c_vel, c_yaw): "heavily penalised"
 W_OBS = 100.0     # weight of intrusion into the inflated safety disc (c_obs)
@@ -117,23 +118,33 @@ def feasibility_cost_single(chunks, threats, ego_v, E: int = E, dt: float = DT,
     return out
 
 
-TIES = ("index", "nearest")   # how choose() breaks a tie of the least cost
+TIES = ("index", "nearest", "goal")   # how choose() breaks a tie of the least cost
 
 
-def choose(costs, chunks, tie: str = "index") -> np.ndarray:
+def choose(costs, chunks, tie: str = "index", goal=None) -> np.ndarray:
     """The argmin of Eq. (10)'s ``costs (..., M)`` over the candidates ``chunks (..., M, H, 3)``.
 
     ``tie="index"`` (the paper's argmin) gives a tie to the lowest index, i.e. the noise-mean
     candidate when it is among them; ``"nearest"`` gives it to the tied candidate whose chunk lies
-    nearest (squared distance over the whole chunk) to candidate 0, the noise mean's.
+    nearest (squared distance over the whole chunk) to candidate 0, the noise mean's; ``"goal"``
+    gives it to the tied candidate whose whole chunk, rolled out with Eq. (2), ends nearest the
+    goal, ``goal (..., 3)`` being ``s_goal = [d_g, cos a_g, sin a_g]`` of the observation (Eq. 3).
     """
     costs = np.asarray(costs, dtype=float)
     if tie == "index":
         return np.argmin(costs, axis=-1)
-    if tie != "nearest":
+    if tie not in TIES:
         raise ValueError(f"tie must be one of {', '.join(TIES)}, got {tie!r}")
     c = np.asarray(chunks)
-    dist = ((c - c[..., :1, :, :]) ** 2).sum((-1, -2))
+    if tie == "nearest":
+        dist = ((c - c[..., :1, :, :]) ** 2).sum((-1, -2))
+    else:
+        if goal is None:
+            raise ValueError("choose: tie='goal' needs the goal features s_goal of the observation")
+        g = np.asarray(goal, dtype=float)
+        gx, gy = g[..., 0:1] * g[..., 1:2], g[..., 0:1] * g[..., 2:3]        # (..., 1) body frame
+        end = rollout(c)[..., -1, :2]                                         # (..., M, 2)
+        dist = (end[..., 0] - gx) ** 2 + (end[..., 1] - gy) ** 2
     tied = costs <= costs.min(-1, keepdims=True)
     return np.argmin(np.where(tied, dist, np.inf), axis=-1)
 
