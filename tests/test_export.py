@@ -107,14 +107,34 @@ def robot_side_choice(contract, candidates, threats, ego_v):
     r = threats[:, None, :, 4, None]
     intr = np.maximum(s["robot_radius_m"] + s["margin_m"] + r - d, 0.0) * (r > 0)
     cost = cost + s["W_OBS"] * (intr ** 2).sum((-1, -2))
-    return cost.argmin(-1)
+    if s["tie"] == "index":
+        return cost.argmin(-1)
+    assert s["tie"] == "nearest", s["tie"]                                  # the tied chunk nearest candidate 0's
+    dist = ((candidates - candidates[:, :1]) ** 2).sum((-1, -2))
+    return np.where(cost <= cost.min(-1, keepdims=True), dist, np.inf).argmin(-1)
 
 
 def test_contract_reproduces_the_decision(exported, reference):
     """fp32 file + the contract's selector give the torch controller's chunks on eval-family states."""
     out, c = exported
-    ctrl = reference[0]
-    sim = BatchSim(scenarios.suite("eval", 40))
+    _assert_contract_decides_as(reference[0], out, c, "eval")
+
+
+def test_broad_policy_exports_with_its_own_selector(tmp_path):
+    """pierflow-broad keeps its 24 candidates, bank of std 2, 5 scored commands and tie rule."""
+    assert main(["export", "--controller", "pierflow-broad", "--out", str(tmp_path)]) == 0
+    c = json.loads((tmp_path / "contract.json").read_text())
+    ckpt = json.loads((DATA_DIR / "checkpoints" / "pierflow-broad.json").read_text())
+    assert c["controller"] == "pierflow-broad" and c["checkpoint"]["sha256"] == ckpt["sha256"]
+    assert c["output"]["shape"] == ["N", 24, H, 3] and c["latent_bank"]["scale"] == 2.0
+    np.testing.assert_array_equal(np.float32(c["latent_bank"]["rows"]), 2.0 * latent_bank(24, 0))
+    assert c["selector"]["E"] == 5 and c["execution"]["execute_steps"] == 2 and c["selector"]["tie"] == "nearest"
+    assert c["check"]["fp32_max_abs_err"] < FP32_TOL and c["check"]["int8_max_abs_err"] < INT8_TOL
+    _assert_contract_decides_as(load_controller("pierflow-broad", backend="torch"), tmp_path, c, "broad-eval")
+
+
+def _assert_contract_decides_as(ctrl, out, c, family):
+    sim = BatchSim(scenarios.suite(family, 40))
     sess = _session(out, c, "fp32")
     checked = 0
     for _ in range(12):                                                     # a few instants of 40 episodes

@@ -2,7 +2,7 @@
 
     python -m pierflow export --controller pierflow --out DIR
 
-writes three files into ``DIR``:
+(or ``pierflow-fp32``, ``pierflow-action-only``, ``pierflow-broad``) writes three files into ``DIR``:
 
 * ``decision_fp32.onnx``: the folded decision network of ``pierflow.policies.ort_backend`` (the graph the
   ``"onnx"`` backend runs), float32;
@@ -38,12 +38,13 @@ import numpy as np
 from ..config import DT, DUMMY_DIST, OBS_DIM, R_ROB, REPO_DIR, V_MAX, W_MAX, K
 from ..config import E as E_DEFAULT
 from ..config import M as M_DEFAULT
+from ..config import M_BROAD
 from ..errors import PierflowError
 from ..expert.dataset import SAMPLE
 from ..io import atomic_path, atomic_write_json, file_sha256
 from ..registry import REGISTRY, UnknownControllerError, load_controller
 
-EXPORTABLE = ("pierflow", "pierflow-fp32", "pierflow-action-only")
+EXPORTABLE = ("pierflow", "pierflow-fp32", "pierflow-action-only", "pierflow-broad")
 FILES = {"fp32": "decision_fp32.onnx", "int8": "decision_int8.onnx"}
 CONTRACT = "contract.json"
 CONTRACT_VERSION = 1
@@ -172,7 +173,7 @@ def contract(ctrl, files: dict, model, checkpoint: dict, check: dict) -> dict:
                      "cost": "sum over the first E commands of W_LIMIT * (hinge^2 of |v_x|, |v_y| over V_MAX and "
                              "|omega| over W_MAX) + W_OBS * sum_j max(0, robot_radius + r_j + margin - |p_e - p_j(t_e)|)^2, "
                              "p_e rolled out with Eq. 2 from the body-frame origin",
-                     "choice": "argmin; " + TIE_TEXT[ctrl.tie] + "; when disabled, candidate 0"},
+                     "tie": ctrl.tie, "choice": "argmin; " + TIE_TEXT[ctrl.tie] + "; when disabled, candidate 0"},
         "execution": {"execute_steps": ctrl.E, "replan": "after E commands (10 Hz planning, 20 Hz chassis)",
                       "chassis_limits": {"v_max_m_s": V_MAX, "w_max_rad_s": W_MAX}},
         "checkpoint": checkpoint,
@@ -181,24 +182,29 @@ def contract(ctrl, files: dict, model, checkpoint: dict, check: dict) -> dict:
     }
 
 
-def export(out, controller: str = "pierflow", checkpoint=None, M: int = M_DEFAULT, k: int = 1,
-           E: int = E_DEFAULT, latent_seed: int = 0, use_selector: bool = True, check_n: int = CHECK_N) -> dict:
-    """Write ``decision_fp32.onnx``, ``decision_int8.onnx`` and ``contract.json`` into ``out``; return the contract."""
+def export(out, controller: str = "pierflow", checkpoint=None, M: int | None = None, k: int = 1,
+           E: int | None = None, latent_seed: int = 0, use_selector: bool = True, check_n: int = CHECK_N) -> dict:
+    """Write ``decision_fp32.onnx``, ``decision_int8.onnx`` and ``contract.json`` into ``out``; return the contract.
+
+    ``M`` and ``E`` default to the controller's own (``load_controller``): M = 2, E = 2 for the paper's
+    policies; ``pierflow-broad`` keeps its 24 candidates, its bank of std 2, the 5 commands its
+    selector scores and its tie rule, all of which the contract records."""
     if controller not in REGISTRY:
         raise UnknownControllerError(f"unknown controller {controller!r}; choose from {', '.join(REGISTRY)}")
     if controller not in EXPORTABLE:
         raise ExportError(f"controller {controller!r} has no decision network to export; "
                           f"export takes {', '.join(EXPORTABLE)}")
     for name, v in (("M", M), ("k", k), ("E", E)):
-        if not isinstance(v, int) or v < 1:
+        if v is not None and (not isinstance(v, int) or v < 1):
             raise ExportError(f"--{name} must be a positive integer, got {v!r}")
     from ..policies import ort_backend
     if not ort_backend.available():
         raise ExportError("export needs the onnx and onnxruntime packages (pinned in environment.txt)")
     import onnxruntime as ort
     out = _output_dir(out)
-    ctrl = load_controller(controller, checkpoint=checkpoint, M=M, k=k, E=E, latent_seed=latent_seed,
-                           use_selector=use_selector, backend="torch")
+    given = {name: v for name, v in (("M", M), ("E", E)) if v is not None}
+    ctrl = load_controller(controller, checkpoint=checkpoint, k=k, latent_seed=latent_seed,
+                           use_selector=use_selector, backend="torch", **given)
     model = exported_model(ctrl)
     blobs = {"fp32": model.SerializeToString()}
     blobs["int8"] = ort_backend.quantize_int8(model)
@@ -206,8 +212,7 @@ def export(out, controller: str = "pierflow", checkpoint=None, M: int = M_DEFAUL
     from ..policies.networks import checkpoint_paths
     from ..policies.pierflow_controller import CHECKPOINTS
     wpath, cpath = checkpoint_paths(checkpoint if checkpoint is not None
-                                    else CHECKPOINTS["pierflow-action-only" if "action-only" in controller
-                                                     else "pierflow"])
+                                    else CHECKPOINTS.get(controller, CHECKPOINTS["pierflow"]))
     cfg = getattr(ctrl, "checkpoint_config", {})
     ckpt = {"weights": _shown(wpath), "sha256": cfg.get("sha256") or file_sha256(wpath),
             "config": _shown(cpath), "config_sha256": file_sha256(cpath), "model": cfg.get("model", {}),
@@ -256,9 +261,10 @@ def add_cli(sub) -> None:
     p.add_argument("--controller", default="pierflow", help=f"one of {', '.join(EXPORTABLE)}")
     p.add_argument("--out", required=True, help="output directory (created if missing)")
     p.add_argument("--checkpoint", default=None, help="weights to export (default: the reference checkpoint)")
-    p.add_argument("--M", type=int, default=M_DEFAULT, help="latent candidates")
+    p.add_argument("--M", type=int, default=None, help=f"latent candidates (default: the controller's own, "
+                                                        f"{M_DEFAULT}; {M_BROAD} for pierflow-broad)")
     p.add_argument("--k", type=int, default=1, help="Euler steps")
-    p.add_argument("--E", type=int, default=E_DEFAULT, help="commands executed per chunk (the selector's horizon)")
+    p.add_argument("--E", type=int, default=None, help=f"commands executed per chunk (default {E_DEFAULT})")
     p.add_argument("--latent-seed", type=int, default=0, help="seed of the latent bank")
     p.set_defaults(func=_cli)
 
