@@ -50,11 +50,6 @@ CONTRACT = "contract.json"
 CONTRACT_VERSION = 1
 CHECK_N = 256
 SAMPLE_DATASET = SAMPLE            # the shipped sample dataset (pierflow.expert.dataset)
-TIE_TEXT = {                       # how selector.choose breaks a tie of the least cost, per PierFlowController.tie
-    "index": "ties go to the lowest index (the noise-mean candidate)",
-    "nearest": "ties go to the tied chunk nearest candidate 0's (squared distance)",
-    "goal": "ties go to the tied chunk whose Eq. 2 rollout ends nearest the goal of S_t",
-}
 
 
 class ExportError(PierflowError):
@@ -135,7 +130,7 @@ def _versions(model) -> dict:
 def contract(ctrl, files: dict, model, checkpoint: dict, check: dict) -> dict:
     """The JSON I/O contract of an export (the module docstring says what each part is for)."""
     from ..env.observation import DUMMY_FEATURE, FEATURE_NAMES
-    from ..policies.selector import W_LIMIT, W_OBS
+    from ..policies.selector import TIE_RULES, W_LIMIT, W_OBS
     net = ctrl.network.net
     return {
         "format": "pierflow-decision-contract", "version": CONTRACT_VERSION, "controller": ctrl.name,
@@ -173,7 +168,7 @@ def contract(ctrl, files: dict, model, checkpoint: dict, check: dict) -> dict:
                      "cost": "sum over the first E commands of W_LIMIT * (hinge^2 of |v_x|, |v_y| over V_MAX and "
                              "|omega| over W_MAX) + W_OBS * sum_j max(0, robot_radius + r_j + margin - |p_e - p_j(t_e)|)^2, "
                              "p_e rolled out with Eq. 2 from the body-frame origin",
-                     "tie": ctrl.tie, "choice": "argmin; " + TIE_TEXT[ctrl.tie] + "; when disabled, candidate 0"},
+                     "tie": ctrl.tie, "choice": "argmin; " + TIE_RULES[ctrl.tie] + "; when disabled, candidate 0"},
         "execution": {"execute_steps": ctrl.E, "replan": "after E commands (10 Hz planning, 20 Hz chassis)",
                       "chassis_limits": {"v_max_m_s": V_MAX, "w_max_rad_s": W_MAX}},
         "checkpoint": checkpoint,

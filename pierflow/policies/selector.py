@@ -118,7 +118,12 @@ def feasibility_cost_single(chunks, threats, ego_v, E: int = E, dt: float = DT,
     return out
 
 
-TIES = ("index", "nearest", "goal")   # how choose() breaks a tie of the least cost
+TIE_RULES = {   # how choose() breaks a tie of the least cost (what an export's contract says of each)
+    "index": "ties go to the lowest index (the noise-mean candidate)",
+    "nearest": "ties go to the tied chunk nearest candidate 0's (squared distance)",
+    "goal": "ties go to the tied chunk whose Eq. 2 rollout ends nearest the goal of S_t",
+}
+TIES = tuple(TIE_RULES)
 
 
 def choose(costs, chunks, tie: str = "index", goal=None) -> np.ndarray:
