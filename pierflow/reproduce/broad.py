@@ -41,13 +41,16 @@ MIXED_TAG = "-mixed"                      # ... and of those trained on the broa
 # the shipped models' data, chosen on val cases (book/trials.md, "The half-scale data with the shipped
 # selector"): 4000 broad rollouts and the paper's 2000 beside them, each model selected on broad-val
 BROAD_ROLLOUTS, PAPER_ROLLOUTS = 4000, 2000
+# no early stop: the recipe runs its 100 epochs and keeps the best closed-loop epoch (book/trials.md,
+# "The model without the early stop, judged against the expert"); the paper's profile keeps its patience
+PATIENCE = 0
 
 
 def settings(full: dict, table_rows) -> dict:
     """The broad profile: the full profile's recipe on the broad family, every row on both families."""
     keep = ("collect_seed", "epochs", "ddpm_epochs", "batch_size", "lr", "train_seed", "ddpm_lr", "select",
-            "closed_loop_every", "closed_loop_cases", "patience", "tau_zero_frac", "ema", "workers", "protocol")
-    return {"family": "broad", "rollouts": BROAD_ROLLOUTS, **{k: full[k] for k in keep},
+            "closed_loop_every", "closed_loop_cases", "tau_zero_frac", "ema", "workers", "protocol")
+    return {"family": "broad", "rollouts": BROAD_ROLLOUTS, **{k: full[k] for k in keep}, "patience": PATIENCE,
             "controllers": [*table_rows, *BROAD_ROWS], "families": list(FAMILIES), "episodes": 1000,
             "eval_seed": 0, "storage": STORAGE, "dagger": 0, "dagger_seed": 1, "paper_rollouts": PAPER_ROLLOUTS,
             "select_on": "broad-val"}
