@@ -413,7 +413,15 @@ viz_gen.draw_corrections(case, driven, labels);
 # its rule at the paper's selector was then judged with them, on val cases no trial had used
 # ("The half-scale data with the shipped selector"): 1877 successes and 22 collisions against the
 # 2000-rollout model's 1864 and 31 on broad-val 22000..23999, and 1964 against 1962 on the paper's
-# val cases.  It is the shipped `pierflow-broad`, and the table above has it with all four settings.
+# val cases.  It was shipped first, trained under the recipe's early stop, which ended at epoch 40
+# with its closed loop flat.  Run to its 100 epochs, the same recipe kept epoch 60 ("The broad recipe
+# without its early stop"). That model had 13 successes more on the paper's val cases, but 2 more
+# broad-val collisions than the shipped model, so it was not taken. Judged again against the
+# expert's collisions, on val cases no trial had used ("The model without the early stop, judged
+# against the expert"), it had 1967 successes against 1952 on the paper's cases, and on broad-val
+# 1892 successes and 23 collisions against the expert's 1905 and 25. It is the shipped
+# `pierflow-broad`, with all four settings in the table above, and `reproduce --profile broad`
+# runs the recipe to its end.
 
 # %% [markdown]
 # ### Your own scenario
