@@ -45,6 +45,7 @@ LATENT_SCALE_BROAD = 2.0  # std of its latent bank's rows m >= 1, chosen on broa
                           # cases (book/trials.md, "How wide the broad policy's latent bank is"); elsewhere 1
 TIE_BROAD = "nearest"   # its selector's tie goes to the chunk nearest the noise mean's (book/trials.md,
                         # "Which candidate a tie goes to"); elsewhere the paper's lowest index
+PERCEIVE_BROAD = "threats"  # the obstacles its selector scores (Eq. 10): the K threats of S_t, as elsewhere
 SELECT_MARGIN = D_SAFE  # inflated safety margin used by the feasibility selector [m]
 
 # --- observation dummies (our choice, documented in pierflow.env.observation) ------------------

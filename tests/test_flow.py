@@ -267,6 +267,33 @@ def test_selector_picks_the_safe_candidate():
     assert select(np.stack([back, back]), threats, np.zeros(2))[0] == 0
 
 
+def test_perceive_all_scores_an_obstacle_beyond_the_K_threats():
+    """With ``perceive="all"`` Eq. (10) sees a fourth obstacle that the K = 3 threats leave out."""
+    m = _model()
+    view = BatchSim([sample(3, "eval")]).view([0]).item(0)
+    view.state[:] = [0, 0, 0, 0, 0, 0]
+    view.obs[3:5] = 0.0
+    far = [[0.0, y, 0.0, 0.0, 0.2] for y in (2.0, 2.5, 3.0)]      # three still ones, 2-3 m to the left
+    view.obstacles = np.array(far + [[0.5, 0.0, 2.0, 0.0, 0.2]])  # a fourth, ahead and moving away fast
+    view.mask = np.ones(4, bool)
+    view.threats[:] = [[f[0], f[1], 0, 0, f[4]] for f in far]     # what K = 3 keeps (the fast one gets away)
+    fwd, back = np.tile([1.0, 0.0, 0.0], (H, 1)), np.tile([-1.0, 0.0, 0.0], (H, 1))
+    cands = np.stack([fwd, back])
+    picks = {}
+    for perceive in ("threats", "all"):
+        ctrl = PierFlowController(m, M=2, perceive=perceive)
+        ctrl._single = lambda obs, c=ctrl: cands.reshape(2, -1) * c.network.gamma_scale
+        ctrl.candidates = lambda obs: cands[None]
+        batched = SimpleNamespace(obs=view.obs[None], threats=view.threats[None], state=view.state[None],
+                                  obstacles=view.obstacles[None], mask=view.mask[None])
+        chunk = ctrl.plan_batch(batched)[0]
+        picks[perceive] = (ctrl.plan(view).info["chosen"], int(np.array_equal(chunk, back)))
+    assert picks["threats"] == (0, 0)                    # blind to it: the tie goes to index 0
+    assert picks["all"] == (1, 1)                        # it scores the fourth: forward intrudes
+    with pytest.raises(ValueError, match="perceive"):
+        PierFlowController(m, perceive="some")
+
+
 def _assert_batch_matches_single(model, tie):
     """plan_batch chooses, for each robot, the chunk plan chooses for it alone, with this tie rule."""
     sim = BatchSim([sample(i, "eval") for i in range(4)])

@@ -4,7 +4,7 @@ import numpy as np
 import torch
 
 from pierflow.config import DUMMY_DIST, OBS_DIM, R_ROB, K
-from pierflow.env.observation import observe, observe_torch
+from pierflow.env.observation import body_obstacles, observe, observe_torch
 
 
 def _world(rng, n=4):
@@ -63,6 +63,23 @@ def test_most_threatening_first():
     _, threats = observe(state, [5, 0, 0], obst)
     np.testing.assert_allclose(threats[0, :2], [2.0, 0.0])
     np.testing.assert_allclose(threats[1, :2], [1.2, 0.0])
+
+
+def test_body_obstacles_are_every_threat_unranked_and_uncut():
+    """All n perceived obstacles in the body frame: the K threats are among them, row for row."""
+    state, goal, obst = _world(np.random.default_rng(5), n=6)
+    _, threats = observe(state, goal, obst)
+    body = body_obstacles(state, obst)
+    assert body.shape == (6, 5)
+    for row in threats:                                  # each threat is one of the six, exactly
+        assert np.isclose(body, row, atol=1e-12).all(-1).any()
+    np.testing.assert_allclose(body[:, 4], obst[:, 4])
+    masked = body_obstacles(state, obst, mask=np.array([True] * 5 + [False]))
+    np.testing.assert_allclose(masked[:5], body[:5])
+    assert masked[5, 4] == 0.0 and masked[5, 0] < -DUMMY_DIST   # absent: far behind, radius 0
+    assert body_obstacles(state, obst[:1]).shape == (K, 5)       # padded up to K like the threats
+    batched = body_obstacles(np.stack([state, state]), np.stack([obst, obst]))
+    np.testing.assert_allclose(batched[1], body)
 
 
 def test_mask_hides_padding_rows():

@@ -73,7 +73,9 @@ def _torch_ns():
     return _T
 
 
-def _observe(xp, state, goal, obstacles, mask, u_prev):
+def _relative(xp, state, obstacles):
+    """The world -> body rotation of ``state`` and every obstacle's world-frame position and
+    velocity relative to the robot: ``(to_body, rx, ry, vrx, vry)``."""
     th = state[..., 2]
     c, s = xp.cos(th), xp.sin(th)
 
@@ -81,18 +83,22 @@ def _observe(xp, state, goal, obstacles, mask, u_prev):
         cc, ss = c[..., None] if vx.ndim > c.ndim else c, s[..., None] if vx.ndim > s.ndim else s
         return cc * vx + ss * vy, -ss * vx + cc * vy
 
-    # goal
-    gx, gy = to_body(goal[..., 0] - state[..., 0], goal[..., 1] - state[..., 1])
-    d_g = xp.sqrt(gx * gx + gy * gy)
-    safe = xp.where(d_g > 1e-9, d_g, d_g * 0 + 1.0)
-    goal_f = xp.stack([d_g, xp.where(d_g > 1e-9, gx / safe, gx * 0 + 1.0), gy / safe], -1)
-    # obstacles (world frame relative quantities)
     vwx = c * state[..., 3] - s * state[..., 4]
     vwy = s * state[..., 3] + c * state[..., 4]
     rx = obstacles[..., 0] - state[..., None, 0]
     ry = obstacles[..., 1] - state[..., None, 1]
     vrx = obstacles[..., 2] - vwx[..., None]
     vry = obstacles[..., 3] - vwy[..., None]
+    return to_body, rx, ry, vrx, vry
+
+
+def _observe(xp, state, goal, obstacles, mask, u_prev):
+    to_body, rx, ry, vrx, vry = _relative(xp, state, obstacles)
+    # goal
+    gx, gy = to_body(goal[..., 0] - state[..., 0], goal[..., 1] - state[..., 1])
+    d_g = xp.sqrt(gx * gx + gy * gy)
+    safe = xp.where(d_g > 1e-9, d_g, d_g * 0 + 1.0)
+    goal_f = xp.stack([d_g, xp.where(d_g > 1e-9, gx / safe, gx * 0 + 1.0), gy / safe], -1)
     rad = obstacles[..., 4]
     dist = xp.sqrt(rx * rx + ry * ry)
     d_s = dist - R_ROB - rad
@@ -144,6 +150,19 @@ def observe(state, goal, obstacles, u_prev=None, mask=None):
     ``[x, y, vx_rel, vy_rel, radius]`` of the kept obstacles (dummies far behind, radius 0).
     """
     return _observe(_NP, *_prep_np(state, goal, obstacles, mask, u_prev))
+
+
+def body_obstacles(state, obstacles, mask=None) -> np.ndarray:
+    """Every perceived obstacle in the body frame, ``(..., max(n, K), 5)`` ``[x, y, vx_rel, vy_rel,
+    radius]`` as ``observe``'s threats, unranked and not cut to K: what the selector of Eq. (10)
+    scores with ``perceive="all"``.  Rows that ``mask`` marks absent (and the padding up to K)
+    are the dummy far behind with radius 0, which the selector ignores."""
+    state, _, obstacles, mask, _ = _prep_np(state, np.zeros(3), obstacles, mask, None)
+    to_body, rx, ry, vrx, vry = _relative(_NP, state, obstacles)
+    bx, by = to_body(rx, ry)
+    bvx, bvy = to_body(vrx, vry)
+    body = np.stack([bx, by, bvx, bvy, obstacles[..., 4]], -1)
+    return np.where(mask[..., None], body, np.asarray(DUMMY_BODY))
 
 
 def observe_torch(state, goal, obstacles, u_prev=None, mask=None):

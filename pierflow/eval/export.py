@@ -130,7 +130,7 @@ def _versions(model) -> dict:
 def contract(ctrl, files: dict, model, checkpoint: dict, check: dict) -> dict:
     """The JSON I/O contract of an export (the module docstring says what each part is for)."""
     from ..env.observation import DUMMY_FEATURE, FEATURE_NAMES
-    from ..policies.selector import TIE_RULES, W_LIMIT, W_OBS
+    from ..policies.selector import PERCEIVE_RULES, TIE_RULES, W_LIMIT, W_OBS
     net = ctrl.network.net
     return {
         "format": "pierflow-decision-contract", "version": CONTRACT_VERSION, "controller": ctrl.name,
@@ -162,9 +162,9 @@ def contract(ctrl, files: dict, model, checkpoint: dict, check: dict) -> dict:
                      "enabled": bool(ctrl.use_selector and ctrl.M > 1), "E": ctrl.checked, "dt_s": DT,
                      "W_LIMIT": W_LIMIT, "W_OBS": W_OBS, "robot_radius_m": R_ROB, "margin_m": ctrl.margin,
                      "V_MAX": V_MAX, "W_MAX": W_MAX,
-                     "threats": "the K obstacles S_t encodes, body frame [x, y, vx_rel, vy_rel, radius] "
-                                "(second output of pierflow.env.observation.observe; dummies have radius 0 and are "
-                                "ignored); obstacle velocity in the current body frame = v_rel + [v_x, v_y] of S_t",
+                     "perceive": ctrl.perceive,
+                     "threats": PERCEIVE_RULES[ctrl.perceive] + "; obstacle velocity in the current body frame "
+                                "= v_rel + [v_x, v_y] of S_t",
                      "cost": "sum over the first E commands of W_LIMIT * (hinge^2 of |v_x|, |v_y| over V_MAX and "
                              "|omega| over W_MAX) + W_OBS * sum_j max(0, robot_radius + r_j + margin - |p_e - p_j(t_e)|)^2, "
                              "p_e rolled out with Eq. 2 from the body-frame origin",

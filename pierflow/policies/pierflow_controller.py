@@ -32,15 +32,16 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..config import CHECKED_BROAD, CHECKPOINT_DIR, DT, LATENT_SCALE_BROAD, M_BROAD, SELECT_MARGIN, TIE_BROAD
+from ..config import (CHECKED_BROAD, CHECKPOINT_DIR, DT, LATENT_SCALE_BROAD, M_BROAD, PERCEIVE_BROAD, SELECT_MARGIN,
+                      TIE_BROAD)
 from ..config import E as E_DEFAULT
 from ..config import M as M_DEFAULT
 from ..env.controller import Controller, Plan, View
-from ..env.observation import GOAL
+from ..env.observation import GOAL, body_obstacles
 from . import ort_backend
 from .flow import FlowPolicy, latent_bank
 from .networks import CheckpointError, checkpoint_paths, load_checkpoint
-from .selector import TIES, choose, feasibility_cost, feasibility_cost_single
+from .selector import PERCEIVE, TIES, choose, feasibility_cost, feasibility_cost_single
 
 BACKENDS = ort_backend.BACKENDS                 # the names every learned controller takes
 DEFAULT_BACKEND = ort_backend.DEFAULT_BACKEND   # what "auto" picks when onnxruntime is installed
@@ -58,7 +59,9 @@ class PierFlowController(Controller):
     fixed bank, ``latent_scale`` the standard deviation of its rows m >= 1 (default 1, the N(0, I)
     of training; row 0 stays the noise mean), ``tie`` how the selector breaks a tie of the least
     cost (``selector.choose``: ``"index"``, the paper's argmin, ``"nearest"`` to the noise-mean
-    candidate, or ``"goal"`` to the chunk that ends nearest the goal), ``use_selector=False`` always returns the noise-mean candidate.  ``threads`` (default 1) is the torch intra-op thread count
+    candidate, or ``"goal"`` to the chunk that ends nearest the goal), ``perceive`` the obstacles
+    Eq. (10) scores (``"threats"``, the K of S_t, or ``"all"`` perceived), ``use_selector=False``
+    always returns the noise-mean candidate.  ``threads`` (default 1) is the torch intra-op thread count
     used for single queries (``plan``, ``network_forward``; restored afterwards): on a busy 2-core
     machine a second thread made a decision 10-20 times slower.
     """
@@ -69,7 +72,8 @@ class PierFlowController(Controller):
     def __init__(self, model: FlowPolicy, M: int = M_DEFAULT, k: int = 1, E: int = E_DEFAULT,
                  latent_seed: int = 0, use_selector: bool = True, name: str | None = None,
                  backend: str = "torch", threads: int | None = 1, margin: float = SELECT_MARGIN,
-                 checked: int | None = None, latent_scale: float = 1.0, tie: str = "index"):
+                 checked: int | None = None, latent_scale: float = 1.0, tie: str = "index",
+                 perceive: str = "threats"):
         checked = E if checked is None else checked
         if M < 1 or k < 1 or E < 1 or checked < 1:
             raise ValueError(f"PierFlowController: M, k, E and checked must be >= 1 "
@@ -80,6 +84,9 @@ class PierFlowController(Controller):
         if tie not in TIES:
             raise ValueError(f"PierFlowController: tie must be one of {', '.join(TIES)} (got {tie!r})")
         self.tie = tie
+        if perceive not in PERCEIVE:
+            raise ValueError(f"PierFlowController: perceive must be one of {', '.join(PERCEIVE)} (got {perceive!r})")
+        self.perceive = perceive
         self.network = model.cpu().eval()
         self.M, self.k, self.E = int(M), int(k), int(E)
         self.execute_steps = self.E
@@ -188,7 +195,7 @@ class PierFlowController(Controller):
         """One decision for an unbatched view: candidates, Eq. (10) costs, the argmin chunk."""
         cand = self._single(view.obs).reshape(self.M, self._H, 3) * self._inv_gamma
         if self.use_selector and self.M > 1:
-            costs = feasibility_cost_single(cand, view.threats, view.obs[3:5], self.checked, DT, self.margin)
+            costs = feasibility_cost_single(cand, self._scored(view), view.obs[3:5], self.checked, DT, self.margin)
             chosen = (costs.index(min(costs)) if self.tie == "index"
                       else int(choose(costs, cand, self.tie, view.obs[GOAL])))
         else:
@@ -200,11 +207,15 @@ class PierFlowController(Controller):
         """Chunks ``(N, H, 3)`` for a batched view: ONE batched forward over N * M rows."""
         cand = self.candidates(view.obs)                                   # (N, M, H, 3)
         if self.use_selector and self.M > 1:
-            costs = feasibility_cost(cand, view.threats, view.obs[:, 3:5], self.checked, DT, self.margin)
+            costs = feasibility_cost(cand, self._scored(view), view.obs[:, 3:5], self.checked, DT, self.margin)
             chosen = choose(costs, cand, self.tie, view.obs[:, GOAL])
         else:
             chosen = np.zeros(len(cand), int)
         return cand[np.arange(len(cand)), chosen]
+
+    def _scored(self, view: View) -> np.ndarray:
+        """The obstacles O_t that Eq. (10) scores: the view's K threats, or all it perceives."""
+        return view.threats if self.perceive == "threats" else body_obstacles(view.state, view.obstacles, view.mask)
 
     def network_forward(self, view: View):
         """The bare network evaluation of one decision (same batch of M rows, same k steps)."""
@@ -212,7 +223,8 @@ class PierFlowController(Controller):
 
     def __repr__(self) -> str:
         return (f"<PierFlowController {self.name!r}: M={self.M} candidates, k={self.k} Euler step(s), "
-                f"executes E={self.E}, selector {'on' if self.use_selector else 'off'} (checks {self.checked}), "
+                f"executes E={self.E}, selector {'on' if self.use_selector else 'off'} (checks {self.checked}, "
+                f"scores {self.perceive} obstacles), "
                 f"{self.backend} backend>")
 
 
@@ -266,11 +278,13 @@ def make_broad(checkpoint=None, **kw) -> PierFlowController:
     expert data (``reproduce --profile broad``; chapter 08), drawing ``M_BROAD`` = 24 candidates per
     decision from a bank of std ``LATENT_SCALE_BROAD`` = 2, scoring ``CHECKED_BROAD`` = 5 commands
     of each with Eq. (10) and giving a tie to the chunk nearest the noise mean's (``TIE_BROAD``),
-    all chosen on val, unless ``M``, ``latent_scale``, ``checked`` or ``tie`` is given."""
+    scoring the obstacles ``PERCEIVE_BROAD`` names, all chosen on val, unless ``M``, ``latent_scale``,
+    ``checked``, ``tie`` or ``perceive`` is given."""
     kw.setdefault("M", M_BROAD)
     kw.setdefault("checked", CHECKED_BROAD)
     kw.setdefault("latent_scale", LATENT_SCALE_BROAD)
     kw.setdefault("tie", TIE_BROAD)
+    kw.setdefault("perceive", PERCEIVE_BROAD)
     return _reference("pierflow-broad", checkpoint, **kw)
 
 

@@ -11,8 +11,8 @@ checked, because only those run before the next replanning::
 
 ``x_{e+1}`` is the pose the command ``u_e`` leads to, rolled out with Eq. (2) from the origin of
 the current body frame (the current pose is the same for every candidate, so it cannot tell
-them apart).  The perceived obstacles ``O_t`` are the K threats of the observation, predicted at
-constant velocity: the observation stores the velocity *relative* to the robot, so the
+them apart).  The perceived obstacles ``O_t`` are the K threats of the observation (or, with the
+controller's ``perceive="all"``, every perceived obstacle), predicted at constant velocity: the observation stores the velocity *relative* to the robot, so the
 obstacle's own velocity in the (fixed) current body frame is ``v_rel + v_ego``.
 Hinges are squared (smooth, zero inside the limits); the weights are our choice.  The chosen
 chunk is the argmin; ties (typically all costs zero) go to the lowest index, i.e. to the
@@ -124,6 +124,14 @@ TIE_RULES = {   # how choose() breaks a tie of the least cost (what an export's 
     "goal": "ties go to the tied chunk whose Eq. 2 rollout ends nearest the goal of S_t",
 }
 TIES = tuple(TIE_RULES)
+
+PERCEIVE_RULES = {   # which obstacles O_t of Eq. (10) the selector scores (what an export's contract says of each)
+    "threats": "the K obstacles S_t encodes, body frame [x, y, vx_rel, vy_rel, radius] (second output of "
+               "pierflow.env.observation.observe; dummies have radius 0 and are ignored)",
+    "all": "every perceived obstacle, body frame [x, y, vx_rel, vy_rel, radius] "
+           "(pierflow.env.observation.body_obstacles; absent rows have radius 0 and are ignored)",
+}
+PERCEIVE = tuple(PERCEIVE_RULES)
 
 
 def choose(costs, chunks, tie: str = "index", goal=None) -> np.ndarray:

@@ -36,12 +36,15 @@ def _shield_config(names) -> dict:
 
 def _candidates_config(name: str) -> dict:
     """The candidate and selector settings of ``pierflow-broad`` (``config.M_BROAD``, ``CHECKED_BROAD``,
-    ``LATENT_SCALE_BROAD``, ``TIE_BROAD``) for a step that runs it, with or without the filter:
+    ``LATENT_SCALE_BROAD``, ``TIE_BROAD``, ``PERCEIVE_BROAD``) for a step that runs it, with or without the filter:
     they are not the paper's, and a new setting must rebuild its rows; ``{}`` otherwise."""
-    from ..config import CHECKED_BROAD, LATENT_SCALE_BROAD, M_BROAD, TIE_BROAD
+    from ..config import CHECKED_BROAD, LATENT_SCALE_BROAD, M_BROAD, PERCEIVE_BROAD, TIE_BROAD
     if unshielded(name) != "pierflow-broad":
         return {}
-    return {"M": M_BROAD, "checked": CHECKED_BROAD, "latent_scale": LATENT_SCALE_BROAD, "tie": TIE_BROAD}
+    cfg = {"M": M_BROAD, "checked": CHECKED_BROAD, "latent_scale": LATENT_SCALE_BROAD, "tie": TIE_BROAD}
+    if PERCEIVE_BROAD != "threats":       # a key only off the default, so the rows made before keep their hashes
+        cfg["perceive"] = PERCEIVE_BROAD
+    return cfg
 
 
 def shipped_hash(model: str) -> str | None:
