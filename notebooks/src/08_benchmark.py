@@ -422,6 +422,18 @@ viz_gen.draw_corrections(case, driven, labels);
 # 1892 successes and 23 collisions against the expert's 1905 and 25. It is the shipped
 # `pierflow-broad`, with all four settings in the table above, and `reproduce --profile broad`
 # runs the recipe to its end.
+#
+# Its selector scores the K = 3 threats that S_t encodes, as the paper family's does. Scoring every
+# perceived obstacle instead (`perceive="all"`, an option of `PierFlowController`) changed 29 of
+# 4000 broad-val episodes, in both directions, and the collisions by one: 43 against 44 ("Every
+# perceived obstacle in the broad selector"). The broad policy's collisions do not come from
+# obstacles its selector cannot see.
+#
+# How close it is to its expert depends on how many cases decide it. On the 1000 evaluation cases of
+# the table above it has 14 collisions where the expert has 13, one over the issue's target; on 4000
+# broad-val cases it has 44 against the expert's 57, and 94.55 % success against 95.08 % ("The
+# shipped broad policy against its expert on 4000 val cases"). A count of rare events near 13 has a
+# standard deviation of about its square root, 3.6: one episode is well inside it.
 
 # %% [markdown]
 # ### Your own scenario

@@ -35,10 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import DT, DUMMY_DIST, OBS_DIM, R_ROB, REPO_DIR, V_MAX, W_MAX, K
+from ..config import DT, DUMMY_DIST, M_BROAD, OBS_DIM, R_ROB, REPO_DIR, V_MAX, W_MAX, K
 from ..config import E as E_DEFAULT
 from ..config import M as M_DEFAULT
-from ..config import M_BROAD
 from ..errors import PierflowError
 from ..expert.dataset import SAMPLE
 from ..io import atomic_path, atomic_write_json, file_sha256

@@ -32,8 +32,16 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..config import (CHECKED_BROAD, CHECKPOINT_DIR, DT, LATENT_SCALE_BROAD, M_BROAD, PERCEIVE_BROAD, SELECT_MARGIN,
-                      TIE_BROAD)
+from ..config import (
+    CHECKED_BROAD,
+    CHECKPOINT_DIR,
+    DT,
+    LATENT_SCALE_BROAD,
+    M_BROAD,
+    PERCEIVE_BROAD,
+    SELECT_MARGIN,
+    TIE_BROAD,
+)
 from ..config import E as E_DEFAULT
 from ..config import M as M_DEFAULT
 from ..env.controller import Controller, Plan, View
