@@ -285,9 +285,9 @@ def make_broad(checkpoint=None, **kw) -> PierFlowController:
     """``load_controller("pierflow-broad")``: the same recipe trained on the ``broad`` family's
     expert data (``reproduce --profile broad``; chapter 08), drawing ``M_BROAD`` = 24 candidates per
     decision from a bank of std ``LATENT_SCALE_BROAD`` = 2, scoring ``CHECKED_BROAD`` = 5 commands
-    of each with Eq. (10) and giving a tie to the chunk nearest the noise mean's (``TIE_BROAD``),
-    scoring the obstacles ``PERCEIVE_BROAD`` names, all chosen on val, unless ``M``, ``latent_scale``,
-    ``checked``, ``tie`` or ``perceive`` is given."""
+    of each with Eq. (10) against the obstacles ``PERCEIVE_BROAD`` names (the K threats of S_t) and
+    giving a tie to the chunk nearest the noise mean's (``TIE_BROAD``), all chosen on val, unless
+    ``M``, ``latent_scale``, ``checked``, ``perceive`` or ``tie`` is given."""
     kw.setdefault("M", M_BROAD)
     kw.setdefault("checked", CHECKED_BROAD)
     kw.setdefault("latent_scale", LATENT_SCALE_BROAD)

@@ -12,8 +12,9 @@ checked, because only those run before the next replanning::
 ``x_{e+1}`` is the pose the command ``u_e`` leads to, rolled out with Eq. (2) from the origin of
 the current body frame (the current pose is the same for every candidate, so it cannot tell
 them apart).  The perceived obstacles ``O_t`` are the K threats of the observation (or, with the
-controller's ``perceive="all"``, every perceived obstacle), predicted at constant velocity: the observation stores the velocity *relative* to the robot, so the
-obstacle's own velocity in the (fixed) current body frame is ``v_rel + v_ego``.
+controller's ``perceive="all"``, every perceived obstacle), predicted at constant velocity: the
+observation stores the velocity *relative* to the robot, so the obstacle's own velocity in the
+(fixed) current body frame is ``v_rel + v_ego``.
 Hinges are squared (smooth, zero inside the limits); the weights are our choice.  The chosen
 chunk is the argmin; ties (typically all costs zero) go to the lowest index, i.e. to the
 noise-mean candidate ``z_0^(1) = 0``.
