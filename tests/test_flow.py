@@ -201,6 +201,14 @@ def test_plan_batch_equals_plan_and_one_forward():
     assert rows == [4 * 3]                               # ONE batched forward over N * M rows
 
 
+def _with_candidates(ctrl, cands):
+    """``ctrl`` whose network returns the fixed candidate chunks ``cands (M, H, 3)`` for any
+    observation, in plan (scaled, as ``_single``) and plan_batch (unscaled, as ``candidates``)."""
+    ctrl._single = lambda obs: cands.reshape(len(cands), -1) * ctrl.network.gamma_scale
+    ctrl.candidates = lambda obs: cands[None]
+    return ctrl
+
+
 def test_checked_scores_more_of_each_candidate_but_executes_E():
     """``checked`` sets how many commands Eq. (10) scores; the robot still runs E of the chunk."""
     m = _model()
@@ -213,9 +221,7 @@ def test_checked_scores_more_of_each_candidate_but_executes_E():
     batched = SimpleNamespace(obs=view.obs[None], threats=view.threats[None])   # what plan_batch reads
     picks = {}
     for checked in (None, 2, 20):
-        ctrl = PierFlowController(m, M=2, checked=checked)
-        ctrl._single = lambda obs, c=ctrl: cands.reshape(2, -1) * c.network.gamma_scale
-        ctrl.candidates = lambda obs: cands[None]
+        ctrl = _with_candidates(PierFlowController(m, M=2, checked=checked), cands)
         chunk = ctrl.plan_batch(batched)[0]
         picks[checked] = (ctrl.plan(view).info["chosen"], [np.array_equal(chunk, c) for c in cands].index(True))
         assert ctrl.execute_steps == 2
@@ -281,9 +287,7 @@ def test_perceive_all_scores_an_obstacle_beyond_the_K_threats():
     cands = np.stack([fwd, back])
     picks = {}
     for perceive in ("threats", "all"):
-        ctrl = PierFlowController(m, M=2, perceive=perceive)
-        ctrl._single = lambda obs, c=ctrl: cands.reshape(2, -1) * c.network.gamma_scale
-        ctrl.candidates = lambda obs: cands[None]
+        ctrl = _with_candidates(PierFlowController(m, M=2, perceive=perceive), cands)
         batched = SimpleNamespace(obs=view.obs[None], threats=view.threats[None], state=view.state[None],
                                   obstacles=view.obstacles[None], mask=view.mask[None])
         chunk = ctrl.plan_batch(batched)[0]
