@@ -63,6 +63,11 @@ def test_a_driver_that_cannot_drive_is_refused(tmp_path):
         dagger.load_driver(CHECKPOINT_DIR / "ddpm")
     with pytest.raises(PierflowError, match="missing"):
         dagger.load_driver(tmp_path / "nothing")
+    with pytest.raises(dagger.DaggerError, match="drives as one of pierflow, pierflow-broad"):
+        dagger.load_driver(CHECKPOINT_DIR / "pierflow", "bc-broad")
+    broad = dagger.load_driver(CHECKPOINT_DIR / "pierflow-broad", "pierflow-broad")
+    assert broad.M == load_controller("pierflow-broad").M != load_controller("pierflow").M
+    assert dagger.driver_meta(CHECKPOINT_DIR / "pierflow-broad", "pierflow-broad")["controller"] == "pierflow-broad"
 
 
 def test_merge_refuses_datasets_of_two_families(tmp_path):
@@ -93,8 +98,7 @@ def test_the_broad_profile_with_a_dagger_round(tmp_path):
 
 def test_the_broad_profile_with_the_papers_rollouts(tmp_path):
     """collect-broad and the paper profile's collect -> mixed-broad (merge --mixed) -> both models on the
-    union (the profile's default); the paper's data is the full profile's own collect step, and dagger
-    does not combine with it."""
+    union (the profile's default); the paper's data is the full profile's own collect step."""
     from pierflow import reproduce
     from pierflow.expert import dataset as dsmod
     from pierflow.reproduce import stages
@@ -119,8 +123,32 @@ def test_the_broad_profile_with_the_papers_rollouts(tmp_path):
     assert named["train-pierflow-broad"]["hash"] != records["train-pierflow-broad"]["hash"]
     with pytest.raises(PierflowError, match="select_on=eval: 'eval' is not a val range; use val or broad-val"):
         reproduce.run("broad", root=tmp_path / "r", overrides={**over, "select_on": "eval"}, log=lambda *a: None)
-    with pytest.raises(PierflowError, match="do not combine.*add --set paper_rollouts=0"):
-        reproduce.run("broad", root=tmp_path / "r", overrides={**over, "dagger": 2}, log=lambda *a: None)
+
+
+def test_a_dagger_round_on_the_mixed_data_starts_from_the_shipped_steps(tmp_path):
+    """With ``paper_rollouts`` the round's driver is the model of ``mixed-broad`` (the steps that make
+    the shipped one), it drives as ``pierflow-broad``, the aggregate is the union of the mixed data and
+    the relabelled episodes, and only the models trained on it take ``std_floor``."""
+    from pierflow import reproduce
+    from pierflow.reproduce import broad
+    over = {"rollouts": 2, "paper_rollouts": 2, "dagger": 2, "std_floor": 0.05, "epochs": 1, "select": "val",
+            "closed_loop_every": 0, "closed_loop_cases": 0, "patience": 0, "episodes": 2,
+            "controllers": ["goal", "pierflow-broad"]}
+    root = tmp_path / "r"
+    records = reproduce.run("broad", root=root, overrides=over, log=lambda *a: None, only="train")
+    shipped_recipe = broad.planned_train_step(root, reproduce._settings("broad", {**over, "std_floor": 0.0}), "pierflow")
+    assert records["driver-train-pierflow-broad"]["hash"] == shipped_recipe.hash
+    assert records["driver-pack-pierflow-broad"]["step"] == "pack-pierflow-broad-mixed"
+    assert records["dagger-broad"]["config"]["controller"] == "pierflow-broad"
+    joined = records["aggregate-broad"]["config"]
+    assert (joined["expert"], joined["dagger"]) == (records["mixed-broad"]["hash"], records["dagger-broad"]["hash"])
+    assert records["aggregate-broad"]["outputs"]["episodes"] == 6
+    trained = records["train-pierflow-broad"]
+    assert trained["step"] == "train-pierflow-broad-mixed-dagger" and trained["config"]["std_floor"] == 0.05
+    assert "--std-floor 0.05" in trained["command"]
+    ck = json.loads(root.joinpath(trained["outputs"]["config"]).read_text())
+    assert ck["normalization"]["std_floor"] == 0.05
+    assert "std_floor" not in records["driver-train-pierflow-broad"]["config"]
 
 
 def test_merge_refuses_two_families_unless_mixed(tmp_path):

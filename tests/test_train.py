@@ -281,6 +281,30 @@ def test_an_interrupted_run_resumes_its_average_exactly(toy, tmp_path):
         assert ka == kb and torch.allclose(va, vb, atol=1e-5), ka
 
 
+def test_a_std_floor_keeps_narrow_features_at_unit_scale(toy, tmp_path, capsys):
+    """The DAgger round's floor: a feature that only varies a little (the driver's own yaw rates)
+    keeps a unit scale under ``std_floor``, and only a constant one without it; a resume with
+    another floor, or a floor that is no std, is refused by name."""
+    from pierflow.policies.networks import Normalizer
+    from pierflow.policies.train import fit_normalizer
+    obs = np.random.default_rng(0).normal(0, 2, (500, 24)).astype(np.float32)
+    obs[:, 5] = np.random.default_rng(1).normal(0, 0.012, 500)     # relabelled states: std near 0.01
+    plain, floored = Normalizer(), Normalizer()
+    fit_normalizer(plain, obs)
+    fit_normalizer(floored, obs, 0.05)
+    assert float(plain.std[5]) < 0.02 and float(floored.std[5]) == 1.0
+    assert float(floored.std[0]) == pytest.approx(float(plain.std[0]))
+    with pytest.raises(KeyboardInterrupt):
+        train("bc", toy, tmp_path / "f", epochs=2, batch_size=64, log=_stop_after_first_epoch, progress=False,
+              std_floor=0.05)
+    with pytest.raises(TrainError, match="--std-floor 0.05, not 1e-06"):
+        train("bc", toy, tmp_path / "f", epochs=2, batch_size=64, log=None, progress=False, resume=True)
+    train("bc", toy, tmp_path / "f", epochs=2, batch_size=64, log=None, progress=False, resume=True, std_floor=0.05)
+    assert json.loads((tmp_path / "f.json").read_text())["normalization"]["std_floor"] == 0.05
+    assert main(["train", "--model", "bc", "--data", str(toy), "--out", str(tmp_path / "x"), "--std-floor", "-1"]) == 2
+    assert "--std-floor must be a positive std" in capsys.readouterr().err
+
+
 def test_a_bad_decay_is_refused_by_name(toy, tmp_path, capsys):
     assert main(["train", "--model", "bc", "--data", str(toy), "--out", str(tmp_path / "x"), "--ema", "1.5"]) == 2
     assert "--ema must be a decay in (0, 1)" in capsys.readouterr().err

@@ -31,6 +31,9 @@ class DaggerError(PierflowError, ValueError):
     """A driver checkpoint that cannot drive."""
 
 
+DRIVERS = {"pierflow": ("pierflow", "pierflow-broad"), "bc": ("bc", "bc-broad")}   # what each kind drives as
+
+
 class Relabel(Controller):
     """Execute ``driver``'s chunks, ``driver.execute_steps`` commands at a time; label every step with ``expert``."""
 
@@ -61,40 +64,48 @@ def label_of(plan: Plan) -> Plan:
     return plan.info.get("label", plan)
 
 
-def _relabel(checkpoint: str, expert: Controller) -> Relabel:
-    return Relabel(load_driver(checkpoint), expert)
+def _relabel(checkpoint: str, controller: str | None, expert: Controller) -> Relabel:
+    return Relabel(load_driver(checkpoint, controller), expert)
 
 
-def driven(checkpoint):
-    """The collector's ``Driven`` for ``checkpoint``: each worker wraps its expert in ``Relabel``
-    behind that policy; the checkpoint's kind and SHA-256 fingerprint the collection."""
+def driven(checkpoint, controller: str | None = None):
+    """The collector's ``Driven`` for ``checkpoint`` (run as ``controller``, default its kind): each
+    worker wraps its expert in ``Relabel`` behind that policy; the driver fingerprints the collection."""
     from ..expert.collect import Driven
-    load_driver(checkpoint)                 # a checkpoint that cannot drive is refused before any work
-    return Driven(make=functools.partial(_relabel, str(checkpoint)), meta=driver_meta(checkpoint))
+    load_driver(checkpoint, controller)     # a checkpoint that cannot drive is refused before any work
+    return Driven(make=functools.partial(_relabel, str(checkpoint), controller),
+                  meta=driver_meta(checkpoint, controller))
 
 
-def collect(rollouts: int, out, checkpoint, **kwargs):
-    """``rollouts`` driven episodes of ``checkpoint``, labelled by the expert, into ``out``
-    (``pierflow.expert.collect.collect`` with its keyword arguments; no perturbations by default)."""
+def collect(rollouts: int, out, checkpoint, controller: str | None = None, **kwargs):
+    """``rollouts`` driven episodes of ``checkpoint`` (as ``controller``), labelled by the expert, into
+    ``out`` (``pierflow.expert.collect.collect`` with its keyword arguments; no perturbations by default)."""
     from ..expert.collect import collect as run_collect
     kwargs.setdefault("perturb_prob", 0.0)
-    return run_collect(rollouts, out, driver=driven(checkpoint), **kwargs)
+    return run_collect(rollouts, out, driver=driven(checkpoint, controller), **kwargs)
 
 
-def load_driver(checkpoint) -> Controller:
-    """The learned controller that drives: a PIER-Flow or BC checkpoint (prefix or ``.json``)."""
+def load_driver(checkpoint, controller: str | None = None) -> Controller:
+    """The learned controller that drives: a PIER-Flow or BC checkpoint (prefix or ``.json``), run as
+    ``controller`` (a registry name of its kind, such as ``pierflow-broad`` with the broad selector)."""
     from ..registry import load_controller
     kind = driver_meta(checkpoint)["kind"]
     if kind not in ("pierflow", "bc"):
         raise DaggerError(f"--driver {checkpoint}: a {kind} checkpoint cannot drive; give a PIER-Flow or BC checkpoint")
-    return load_controller(kind, checkpoint=str(checkpoint))
+    name = controller or kind
+    if name not in DRIVERS.get(kind, ()):
+        raise DaggerError(f"--controller {name}: a {kind} checkpoint drives as one of {', '.join(DRIVERS[kind])}")
+    return load_controller(name, checkpoint=str(checkpoint))
 
 
-def driver_meta(checkpoint) -> dict:
-    """What a driven collection records of its driver: the checkpoint, its kind and its SHA-256."""
+def driver_meta(checkpoint, controller: str | None = None) -> dict:
+    """What a driven collection records of its driver: the checkpoint, its kind, its SHA-256 and the
+    controller it ran as (named only when not its kind)."""
     from ..policies.networks import read_checkpoint_config
     cfg = read_checkpoint_config(checkpoint)
-    return {"checkpoint": str(checkpoint), "kind": cfg["model"]["kind"], "sha256": cfg.get("sha256")}
+    kind = cfg["model"]["kind"]
+    return {"checkpoint": str(checkpoint), "kind": kind, "sha256": cfg.get("sha256"),
+            **({"controller": controller} if controller and controller != kind else {})}
 
 
 def relabelled_episode(scenario, driver: Controller, expert: Controller, protocol=None):
@@ -114,6 +125,8 @@ def add_cli(sub) -> None:
     from ..expert.collect import add_collect_arguments
     p = sub.add_parser("dagger", help="DAgger: a learned policy drives, the MPC expert labels every state it reaches")
     p.add_argument("--driver", required=True, help="the PIER-Flow or BC checkpoint that drives")
+    p.add_argument("--controller", default=None,
+                   help="the controller it drives as, e.g. pierflow-broad (default: its kind, pierflow or bc)")
     add_collect_arguments(p, perturb=0.0)
     p.set_defaults(func=_cli)
 
@@ -122,7 +135,7 @@ def _cli(args) -> int:
     from ..expert.collect import parse_shard
     cmd = "python -m pierflow " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0] else None
     t0 = time.perf_counter()
-    ds = collect(args.rollouts, args.out, args.driver, workers=args.workers, seed=args.seed,
+    ds = collect(args.rollouts, args.out, args.driver, controller=args.controller, workers=args.workers, seed=args.seed,
                  shard=parse_shard(args.shard), solver=args.solver, perturb_prob=args.perturb, chunk=args.chunk,
                  progress=not args.no_progress, keep_parts=args.keep_parts, command=cmd, protocol=args.protocol,
                  family=args.family)

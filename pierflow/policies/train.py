@@ -71,17 +71,22 @@ def resolve_device(device: str = "auto") -> torch.device:
     return torch.device(device)
 
 
-def fit_normalizer(normalizer, obs) -> None:
-    """Fit ``normalizer`` on ``obs``; features that are constant in the data keep a unit scale.
+STD_FLOOR = 1e-6     # features with a smaller std in the training split keep a unit scale (fit_normalizer)
+
+
+def fit_normalizer(normalizer, obs, floor: float = STD_FLOOR) -> None:
+    """Fit ``normalizer`` on ``obs``; features whose std is below ``floor`` keep a unit scale.
 
     The MPC expert never turns (zero commanded yaw rate), so ``omega`` and ``u_{t-1}[omega]`` are
     exactly 0 in every demonstration.  A tiny fitted std would blow a learned policy's own small
-    yaw rates up into huge, never-seen network inputs; with std = 1 they stay tiny.
+    yaw rates up into huge, never-seen network inputs; with std = 1 they stay tiny.  The default
+    floor catches only constant features; relabelled DAgger states carry the driver's own small yaw
+    rates (std near 0.01), which a floor such as 0.05 (``--std-floor``) keeps at unit scale too.
     """
     normalizer.fit(obs)
     with torch.no_grad():
-        const = torch.as_tensor(np.asarray(obs).std(0) < 1e-6)
-        normalizer.std[const] = 1.0
+        narrow = torch.as_tensor(np.asarray(obs).std(0) < floor)
+        normalizer.std[narrow] = 1.0
 
 
 def lr_at(epoch: int, epochs: int, lr: float) -> float:
@@ -220,6 +225,7 @@ class Run:
     patience: int | None = None
     ema: float = 0.0
     val_family: str | None = None    # the closed loop's val range(s): named (``--closed-loop-family``), else the data's
+    std_floor: float = STD_FLOOR     # the normaliser's unit-scale floor (``fit_normalizer``)
 
 
 @dataclass
@@ -250,7 +256,7 @@ def _prepare(run: Run, data_path, model_kwargs, init_from, log):
     act_all = np.asarray(ds.actions, dtype=np.float32)
     torch.manual_seed(run.seed)
     model = build_model(run.kind, **(model_kwargs or {}))
-    fit_normalizer(model.net.normalizer, obs_all[train_idx])   # statistics of the training split only
+    fit_normalizer(model.net.normalizer, obs_all[train_idx], run.std_floor)   # statistics of the training split only
     previous = _warm_start(model, run, init_from, log) if init_from is not None else None
     model.to(run.device).train()
     dev = run.device
@@ -286,6 +292,9 @@ def _resume(run: Run, out, model, opt, average, log) -> Progress:
     if state.get("kind") != run.kind or state.get("dataset_hash") != run.dhash:
         raise TrainError(f"--resume: the resume state beside {out} is for {state.get('kind')!r} on "
                          "another dataset; start without --resume")
+    if float(state.get("std_floor", STD_FLOOR)) != run.std_floor:
+        raise TrainError(f"--resume: the resume state beside {out} was trained with --std-floor "
+                         f"{state.get('std_floor', STD_FLOOR):g}, not {run.std_floor:g}; start without --resume")
     if float(state.get("ema", 0.0)) != run.ema:
         raise TrainError(f"--resume: the resume state beside {out} was trained with --ema {state.get('ema', 0.0):g}, "
                          f"not {run.ema:g}; start without --resume")
@@ -383,7 +392,7 @@ def _finish(run: Run, out, prog: Progress, wall: float, previous, keep_resume: b
 
 
 def _check_args(kind: str, epochs: int, batch_size: int, lr: float, select: str, ema: float,
-                closed_loop_family: str | None = None) -> None:
+                closed_loop_family: str | None = None, std_floor: float | None = None) -> None:
     if kind not in MODEL_KINDS:
         raise TrainError(f"unknown model {kind!r}; choose from {', '.join(MODEL_KINDS)}")
     if epochs < 1 or batch_size < 1 or not lr > 0:
@@ -392,6 +401,8 @@ def _check_args(kind: str, epochs: int, batch_size: int, lr: float, select: str,
         raise TrainError(f"--select must be one of {', '.join(SELECT)}, got {select!r}")
     if ema and not 0.0 < ema < 1.0:
         raise TrainError(f"--ema must be a decay in (0, 1) (0: no weight average), got {ema:g}")
+    if std_floor is not None and not 0.0 < std_floor < math.inf:
+        raise TrainError(f"--std-floor must be a positive std, got {std_floor:g}")
     from .selection import val_ranges_problem
     problem = val_ranges_problem(closed_loop_family or "val")
     if problem:
@@ -404,7 +415,7 @@ def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_siz
           model_kwargs: dict | None = None, command: str | None = None, log_every: int = 10,
           time_budget_s: float | None = None, init_from=None, select: str | None = None,
           closed_loop_every: int = 0, closed_loop_cases: int = 200, patience: int | None = None,
-          ema: float = 0.0, closed_loop_family: str | None = None) -> dict:
+          ema: float = 0.0, closed_loop_family: str | None = None, std_floor: float | None = None) -> dict:
     """Train a ``kind`` model on a dataset and write its best checkpoint to ``out``.
 
     ``data_path`` is a dataset file (or an already loaded dataset object).  ``max_batches``
@@ -416,18 +427,19 @@ def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_siz
     ``closed_loop_cases`` validation-family cases, run every ``closed_loop_every`` epochs
     (``pierflow.policies.selection``; never evaluation cases), the val range of the dataset's family
     unless ``closed_loop_family`` names others (``"broad-val"``, ``"broad-val+val"``).  ``patience`` stops after that many
-    epochs without a better score.  ``ema`` in (0, 1) scores and keeps an exponential moving average
+    epochs without a better score.  ``std_floor``: features with a smaller std keep a unit scale in the
+    normaliser (``fit_normalizer``; default ``STD_FLOOR``).  ``ema`` in (0, 1) scores and keeps an exponential moving average
     of the weights with that decay (``pierflow.policies.ema``; 0: the weights themselves).
     Returns a summary dict (``checkpoint``, ``epochs``, ``best_epoch``, ``history``,
     ``final_val``, ``wall_s``, ``seconds_per_epoch``, ...).
     """
     select = select or ("closed-loop" if kind == "ddpm" and closed_loop_every else "val")
-    _check_args(kind, epochs, batch_size, lr, select, ema, closed_loop_family)
+    _check_args(kind, epochs, batch_size, lr, select, ema, closed_loop_family, std_floor)
     log = log or (lambda *a, **k: None)
     run = Run(kind, epochs, batch_size, lr, seed, resolve_device(device), max_batches=max_batches,
               command=command, select=select, closed_loop_every=int(closed_loop_every or 0),
               closed_loop_cases=int(closed_loop_cases), patience=patience, ema=float(ema or 0.0),
-              val_family=closed_loop_family)
+              val_family=closed_loop_family, std_floor=float(std_floor or STD_FLOOR))
     t_start = time.perf_counter()
     model, (tr_obs, tr_act, va_obs, va_act), previous = _prepare(run, data_path, model_kwargs, init_from, log)
     opt = torch.optim.Adam(model.parameters(), lr=lr)
@@ -458,7 +470,7 @@ def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_siz
                                        "epochs": run.epochs, "best_val": prog.best_score[0],
                                        "best_score": list(prog.best_score), "best_epoch": prog.best_epoch,
                                        "history": prog.history, "wall_s": wall, "step": prog.step,
-                                       "ema": run.ema}, average)
+                                       "ema": run.ema, "std_floor": run.std_floor}, average)
         log(f"epoch {epoch + 1}/{run.epochs} ({secs:.1f} s): train {_fmt(tr_terms)} | val {_fmt(va_terms)}"
             + ("  * best" if improved else ""))
         epoch += 1
@@ -524,7 +536,8 @@ def _extra(run: Run, prog: Progress, wall: float) -> dict:
     return {"dataset": {"source": run.source, "sha256": run.dhash, "fingerprint": run.fingerprint,
                         "n_train": run.n_train, "n_val": run.n_val,
                         "split": {"by": "episode", "val_frac": VAL_FRAC, "seed": SPLIT_SEED}},
-            "normalization": {"source": "training split", "n": run.n_train},
+            "normalization": {"source": "training split", "n": run.n_train,
+                              **({"std_floor": run.std_floor} if run.std_floor != STD_FLOOR else {})},
             "training": {"kind": run.kind, "epochs_done": len(history), "epochs_planned": run.epochs,
                          "best_epoch": prog.best_epoch, "batch_size": run.batch_size, "lr": run.lr,
                          "lr_schedule": f"cosine to {LR_FLOOR:g} x lr", "optimizer": "Adam",
@@ -579,6 +592,8 @@ def add_cli(sub) -> None:
     p.add_argument("--patience", type=int, default=None, help="stop after N epochs without a better score")
     p.add_argument("--ema", type=float, default=0.0,
                    help="score and keep an exponential moving average of the weights with this decay (0: off)")
+    p.add_argument("--std-floor", type=float, default=STD_FLOOR,
+                   help="features whose std in the training split is below this keep a unit scale in the normaliser")
     p.set_defaults(func=_cli)
 
 
@@ -605,6 +620,8 @@ def _command_line(args, data) -> str:
         cmd += f" --tau-zero-frac {args.tau_zero_frac:g}"
     if args.ema:
         cmd += f" --ema {args.ema:g}"
+    if args.std_floor != STD_FLOOR:
+        cmd += f" --std-floor {args.std_floor:g}"
     return cmd + (" --resume" if args.resume else "")
 
 
@@ -630,7 +647,7 @@ def _cli(args) -> int:
                     time_budget_s=args.time_budget_min * 60 if args.time_budget_min else None,
                     init_from=args.init_from, select=args.select, closed_loop_every=args.closed_loop_every,
                     closed_loop_cases=args.closed_loop_cases, patience=args.patience, ema=args.ema,
-                    closed_loop_family=args.closed_loop_family,
+                    closed_loop_family=args.closed_loop_family, std_floor=args.std_floor,
                     model_kwargs=_model_kwargs(args), command=_command_line(args, data))
     fv = summary["final_val"] or {}
     print(f"{args.model}: {summary['epochs']} epochs in {summary['wall_s']:.0f} s "

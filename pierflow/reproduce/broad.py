@@ -11,10 +11,13 @@ selected by its closed loop on ``broad-val`` cases) -> pack-<model>-broad (the w
 failures broken down by obstacle count and goal distance (``pierflow.eval.generalisation``).
 
 With ``--set dagger=N`` (one round of DAgger, ``pierflow.eval.dagger``) the PIER-Flow trained on
-the expert's episodes becomes the driver (``driver-train-pierflow-broad``, ``driver-pack-pierflow-broad``),
-``dagger-broad`` runs it on N broad-train episodes of another block (``dagger_seed``) with the
-expert labelling every state it reaches, ``aggregate-broad`` joins the two datasets, and both models
-are trained on the union (``train-<model>-broad-dagger``, ``pack-<model>-broad-dagger``).
+the expert's episodes (those of the paper beside them with ``paper_rollouts``) becomes the driver
+(``driver-train-pierflow-broad``, ``driver-pack-pierflow-broad``: the very steps that make the
+shipped model), ``dagger-broad`` runs it as ``pierflow-broad`` (its shipped selector) on N
+broad-train episodes of another block (``dagger_seed``) with the expert labelling every state it
+reaches, ``aggregate-broad`` joins the datasets, and both models are trained on the union
+(``train-<model>-broad[-mixed]-dagger``, ``pack-...``), with ``std_floor`` (``train.fit_normalizer``:
+the driver's own small yaw rates keep a unit scale) when set; round 0 is trained without it.
 
 By default (``rollouts`` 4000, ``paper_rollouts`` 2000, ``select_on`` broad-val) the full profile's
 ``collect`` step (the paper's expert rollouts on its ``train`` range; 2000 is the very step of the
@@ -22,7 +25,7 @@ paper's profile) joins the broad rollouts in ``mixed-broad`` (``merge --mixed``)
 are trained on the union (``train-<model>-broad-mixed``, ``pack-<model>-broad-mixed``), each selected
 by its closed loop on broad-val.  ``--set paper_rollouts=0`` trains on the broad rollouts alone;
 ``--set select_on=`` (empty) scores the closed loop on the val cases of both families
-(``broad-val+val``).  The paper's rollouts do not combine with ``dagger``.
+(``broad-val+val``).
 
 ``--ship`` copies the broad checkpoints and the table into ``data/`` with the manifest
 ``data/results/reproduce_broad.json``.  The paper's ``full`` profile is untouched by any of it.
@@ -38,6 +41,7 @@ FAMILIES = {"broad": "broad-eval", "paper": "eval"}    # the generalisation tabl
 STORAGE = "int8"                          # pierflow.policies.storage: per-row int8 weights (data/ budget)
 DAGGER_TAG = "-dagger"                    # the step names of the models trained on the aggregate
 MIXED_TAG = "-mixed"                      # ... and of those trained on the broad and the paper's rollouts
+DRIVER = "pierflow-broad"                 # the DAgger round's driver runs as the shipped broad policy does
 # the shipped models' data, chosen on val cases (book/trials.md, "The half-scale data with the shipped
 # selector"): 4000 broad rollouts and the paper's 2000 beside them, each model selected on broad-val
 BROAD_ROLLOUTS, PAPER_ROLLOUTS = 4000, 2000
@@ -53,7 +57,7 @@ def settings(full: dict, table_rows) -> dict:
     return {"family": "broad", "rollouts": BROAD_ROLLOUTS, **{k: full[k] for k in keep}, "patience": PATIENCE,
             "controllers": [*table_rows, *BROAD_ROWS], "families": list(FAMILIES), "episodes": 1000,
             "eval_seed": 0, "storage": STORAGE, "dagger": 0, "dagger_seed": 1, "paper_rollouts": PAPER_ROLLOUTS,
-            "select_on": "broad-val"}
+            "select_on": "broad-val", "std_floor": 0.0}
 
 
 def trained(root, cfg, profile, data_rec, log, tag: str = "") -> tuple[dict, dict]:
@@ -74,7 +78,7 @@ def _select_on(cfg, tag: str) -> str | None:
     """The val ranges of the closed loop that selects a model (``--set select_on``); unnamed, a model
     trained on the paper's rollouts too is scored on the val cases of both families."""
     from ..policies.selection import val_range
-    return cfg["select_on"] or (val_range({"families": ["broad-train", "train"]}) if tag == MIXED_TAG else None)
+    return cfg["select_on"] or (val_range({"families": ["broad-train", "train"]}) if tag.startswith(MIXED_TAG) else None)
 
 
 def planned_train_step(root, cfg, kind: str) -> Step:
@@ -106,13 +110,17 @@ def pack(root, cfg, kind: str, train_rec: dict, log, tag: str = "") -> dict:
     return run_step(step, work, log)
 
 
-def dagger(root, cfg, profile, expert_rec, log) -> tuple[dict, dict]:
+def dagger(root, cfg, profile, expert_rec, log, tag: str = "") -> tuple[dict, dict]:
     """One round of DAgger: ``({role: record}, the aggregate's record)``.  Round 0 is the PIER-Flow of
-    the expert's episodes, packed as shipped; it drives, the expert labels (``relabelled``)."""
-    rec = stages.train(root, cfg, profile, "pierflow", expert_rec, log)
-    records = {"driver-train-pierflow-broad": rec, "driver-pack-pierflow-broad": pack(root, cfg, "pierflow", rec, log)}
+    the expert's episodes (``tag``: ``-mixed`` for the union with the paper's), trained and packed as
+    shipped (without ``std_floor``); it drives, the expert labels (``relabelled``)."""
+    round0 = {**cfg, "std_floor": 0.0}
+    rec = stages.train(root, round0, profile, "pierflow", expert_rec, log, tag, _select_on(cfg, tag))
+    records = {"driver-train-pierflow-broad": rec,
+               "driver-pack-pierflow-broad": pack(root, round0, "pierflow", rec, log, tag)}
     records["dagger-broad"] = relabelled(root, cfg, profile, records["driver-pack-pierflow-broad"], log)
-    records["aggregate-broad"] = aggregate(root, expert_rec, records["dagger-broad"], log)
+    records["aggregate-broad"] = joined(root, "aggregate-broad", {"expert": expert_rec, "dagger": records["dagger-broad"]},
+                                        log, mixed=bool(tag))
     return records, records["aggregate-broad"]
 
 
@@ -120,28 +128,24 @@ def relabelled(root, cfg, profile, driver_rec, log) -> dict:
     """``dagger-broad``: the driver's own episodes on broad-train block ``dagger_seed``, every state
     labelled by the expert (``python -m pierflow dagger``), without the collector's perturbations."""
     ck = driver_rec["outputs"]["checkpoint"]
-    conf = {"driver": driver_rec["hash"], "rollouts": cfg["dagger"], "seed": cfg["dagger_seed"], "solver": "fatrop",
-            "perturb": 0.0, "protocol": cfg["protocol"], "family": cfg["family"]}
+    conf = {"driver": driver_rec["hash"], "controller": DRIVER, "rollouts": cfg["dagger"], "seed": cfg["dagger_seed"],
+            "solver": "fatrop", "perturb": 0.0, "protocol": cfg["protocol"], "family": cfg["family"]}
     step = Step(root, "dagger-broad", conf)
     out = step.dir / "dataset.npz"
-    step.command = (f"python -m pierflow dagger --driver {ck} --rollouts {cfg['dagger']} --workers {cfg['workers']} "
-                    f"--seed {cfg['dagger_seed']} --perturb 0 --protocol {cfg['protocol']} --family {cfg['family']} "
-                    f"--out {out}")
+    step.command = (f"python -m pierflow dagger --driver {ck} --controller {DRIVER} --rollouts {cfg['dagger']} "
+                    f"--workers {cfg['workers']} --seed {cfg['dagger_seed']} --perturb 0 --protocol {cfg['protocol']} "
+                    f"--family {cfg['family']} --out {out}")
 
     def work(step):
         from ..eval.dagger import collect
-        ds = collect(cfg["dagger"], out, ck, workers=cfg["workers"], seed=cfg["dagger_seed"], perturb_prob=0.0,
+        ds = collect(cfg["dagger"], out, ck, controller=DRIVER, workers=cfg["workers"], seed=cfg["dagger_seed"],
+                     perturb_prob=0.0,
                      command=f"pierflow reproduce --profile {profile}", protocol=cfg["protocol"],
                      family=cfg["family"], progress=False)
         log(f"dagger: {ds.summary()}; the driver's outcomes {ds.meta['outcomes']}")
         return {"dataset": str(out), "samples": len(ds), "episodes": ds.n_episodes, "outcomes": ds.meta["outcomes"]}
 
     return run_step(step, work, log, need_files=True)
-
-
-def aggregate(root, expert_rec, dagger_rec, log) -> dict:
-    """``aggregate-broad``: the expert's episodes and the relabelled ones in one dataset (``merge``)."""
-    return joined(root, "aggregate-broad", {"expert": expert_rec, "dagger": dagger_rec}, log)
 
 
 def joined_step(root, name: str, hashes: dict) -> Step:
@@ -219,10 +223,6 @@ def table(root, fam_rows: dict, log) -> dict:
 def run(root, cfg, profile, log, only=None) -> dict:
     """Every step of the profile (``only="train"``: up to the packed models); ``{step: record}``."""
     records, tag = {}, ""
-    if cfg["dagger"] and cfg["paper_rollouts"]:
-        raise ReproduceError("--set dagger and --set paper_rollouts do not combine: the profile trains on the "
-                             f"paper's {cfg['paper_rollouts']} rollouts beside the broad ones; for a DAgger round "
-                             "add --set paper_rollouts=0")
     from ..policies.selection import val_ranges_problem
     problem = cfg["select_on"] and val_ranges_problem(cfg["select_on"])
     if problem:
@@ -231,14 +231,14 @@ def run(root, cfg, profile, log, only=None) -> dict:
     records["collect-broad"], _ = stages.collect(root, cfg, profile, log, need_files=need)
     records["dataset-info-broad"] = stages.dataset_info(root, records["collect-broad"], log, suffix="-broad")
     data_rec = records["collect-broad"]
-    if cfg["dagger"]:
-        round_recs, data_rec = dagger(root, cfg, profile, data_rec, log)
-        records.update(round_recs)
-        tag = DAGGER_TAG
-    elif cfg["paper_rollouts"]:
+    if cfg["paper_rollouts"]:
         round_recs, data_rec = mixed(root, cfg, profile, data_rec, log)
         records.update(round_recs)
         tag = MIXED_TAG
+    if cfg["dagger"]:
+        round_recs, data_rec = dagger(root, cfg, profile, data_rec, log, tag)
+        records.update(round_recs)
+        tag += DAGGER_TAG
     train_recs, models = trained(root, cfg, profile, data_rec, log, tag)
     records.update(train_recs)
     if only == "train":

@@ -144,6 +144,7 @@ def train_step(root, cfg, kind: str, data_hash: str, dataset, tag: str = "", sel
                     + (f" --patience {recipe['patience']}" if recipe["patience"] else "")
                     + (f" --tau-zero-frac {model_kwargs['tau_zero_frac']:g}" if model_kwargs else "")
                     + (f" --ema {recipe['ema']:g}" if recipe.get("ema") else "")
+                    + (f" --std-floor {recipe['std_floor']:g}" if recipe.get("std_floor") else "")
                     + named)
     return step
 
@@ -151,12 +152,14 @@ def train_step(root, cfg, kind: str, data_hash: str, dataset, tag: str = "", sel
 def _recipe(cfg, kind: str) -> dict:
     """The trainer's settings for ``kind``: the DDPM has its own epochs and learning rate (``ddpm_lr``,
     default ``lr``), the other three share one recipe.  ``ema`` (the decay of the weight average, all
-    four) enters the recipe only when set, so a profile without it keeps its step hashes."""
+    four) and ``std_floor`` (the normaliser's unit-scale floor, ``train.fit_normalizer``) enter the
+    recipe only when set, so a profile without them keeps its step hashes."""
     ddpm = kind == "ddpm"
     return {"epochs": cfg["ddpm_epochs"] if ddpm else cfg["epochs"], "batch_size": cfg["batch_size"],
             "lr": cfg.get("ddpm_lr", cfg["lr"]) if ddpm else cfg["lr"], "seed": cfg["train_seed"], "select": cfg["select"],
             "closed_loop_every": cfg["closed_loop_every"], "closed_loop_cases": cfg["closed_loop_cases"],
-            "patience": cfg.get("patience") or None, **({"ema": cfg["ema"]} if cfg.get("ema") else {})}
+            "patience": cfg.get("patience") or None, **({"ema": cfg["ema"]} if cfg.get("ema") else {}),
+            **({"std_floor": cfg["std_floor"]} if cfg.get("std_floor") else {})}
 
 
 def _model_kwargs(cfg, kind: str) -> dict:
