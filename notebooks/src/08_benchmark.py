@@ -362,7 +362,11 @@ viz_gen.draw_corrections(case, driven, labels);
 # 500..1499 it reached 936 successes and 31 collisions in float32 against 943 and 29, and stored in
 # int8 it fell to 573 successes.  The relabelled states carry the driver's own yaw rates, which the
 # expert never produces, and the normaliser scales those up.  What the policy visits changes the
-# data in ways the expert's own episodes never did.
+# data in ways the expert's own episodes never did.  A second round started from the shipped
+# `pierflow-broad` and drove as it does (`--set dagger=2000 --set std_floor=0.05`). It kept those
+# narrow features at unit scale (`train --std-floor`), so int8 no longer broke it. On broad-val
+# 32000..35999 it still collided as often as the model it started from (47 against 48 of 4000) and
+# timed out more, on both families ("DAgger with a std floor" in the record).
 #
 # The broad policy also loses a little on the paper's own cases, whose kind is rare in the broad
 # data.  The first broad policies learned from 2000 broad rollouts alone; `reproduce --profile broad
