@@ -12,6 +12,10 @@ from pierflow.errors import PierflowError
 from pierflow.eval import dagger
 from pierflow.registry import load_controller
 
+# the broad profile at its smallest: one epoch, no closed loop, two episodes a row (code paths, not results)
+TINY = {"epochs": 1, "select": "val", "closed_loop_every": 0, "closed_loop_cases": 0, "patience": 0, "episodes": 2,
+        "controllers": ["goal", "pierflow-broad"]}
+
 
 def _driver():
     return load_controller("pierflow-broad")
@@ -84,8 +88,7 @@ def test_the_broad_profile_with_a_dagger_round(tmp_path):
     """collect -> the driver trained and packed -> dagger-broad -> aggregate-broad -> both models on
     the union; what --ship would copy as pierflow-broad is the model trained on the union."""
     from pierflow import reproduce
-    over = {"rollouts": 3, "paper_rollouts": 0, "dagger": 2, "epochs": 1, "select": "val", "closed_loop_every": 0,
-            "closed_loop_cases": 0, "patience": 0, "episodes": 2, "controllers": ["goal", "pierflow-broad"]}
+    over = {**TINY, "rollouts": 3, "paper_rollouts": 0, "dagger": 2}
     records = reproduce.run("broad", root=tmp_path / "r", overrides=over, log=lambda *a: None)
     assert {"driver-pack-pierflow-broad", "dagger-broad", "aggregate-broad"} <= set(records)
     assert records["pack-pierflow-broad"]["step"] == "pack-pierflow-broad-dagger"
@@ -102,8 +105,7 @@ def test_the_broad_profile_with_the_papers_rollouts(tmp_path):
     from pierflow import reproduce
     from pierflow.expert import dataset as dsmod
     from pierflow.reproduce import stages
-    over = {"rollouts": 2, "paper_rollouts": 2, "epochs": 1, "select": "val", "closed_loop_every": 0,
-            "closed_loop_cases": 0, "patience": 0, "episodes": 2, "controllers": ["goal", "pierflow-broad"]}
+    over = {**TINY, "rollouts": 2, "paper_rollouts": 2}
     records = reproduce.run("broad", root=tmp_path / "r", overrides={**over, "select_on": ""}, log=lambda *a: None,
                             only="train")
     full = {**reproduce._settings("full", {"rollouts": 2}), "family": "paper"}
@@ -131,9 +133,7 @@ def test_a_dagger_round_on_the_mixed_data_starts_from_the_shipped_steps(tmp_path
     the relabelled episodes, and only the models trained on it take ``std_floor``."""
     from pierflow import reproduce
     from pierflow.reproduce import broad
-    over = {"rollouts": 2, "paper_rollouts": 2, "dagger": 2, "std_floor": 0.05, "epochs": 1, "select": "val",
-            "closed_loop_every": 0, "closed_loop_cases": 0, "patience": 0, "episodes": 2,
-            "controllers": ["goal", "pierflow-broad"]}
+    over = {**TINY, "rollouts": 2, "paper_rollouts": 2, "dagger": 2, "std_floor": 0.05}
     root = tmp_path / "r"
     records = reproduce.run("broad", root=root, overrides=over, log=lambda *a: None, only="train")
     shipped_recipe = broad.planned_train_step(root, reproduce._settings("broad", {**over, "std_floor": 0.0}), "pierflow")
