@@ -167,8 +167,10 @@ def _init_worker():
         pass
 
 
-def collect_chunk(job: dict) -> dict:
-    """Run the attempts of one chunk; write its part file atomically; return its summary."""
+def chunk_data(job: dict) -> tuple[dict, dict]:
+    """Run the attempts of one chunk: its arrays and its part's meta (written by ``write_part``).
+
+    A Ray task runs this on any node and returns both, so the driver writes every part."""
     ctl = _controller(job["solver"], job.get("driver"))
     eps, outcomes, seeds, steps, solve_ms, kicks = [], [], [], [], 0.0, [0, 0]
     for a in range(job["a0"], job["a1"]):
@@ -194,8 +196,19 @@ def collect_chunk(job: dict) -> dict:
     meta = {"chunk": job["chunk"], "attempts": [job["a0"], job["a1"]], "outcomes": outcomes,
             "attempt_seeds": seeds, "steps": int(sum(steps)), "solve_ms_sum": solve_ms,
             "kicks": kicks[0], "kicks_rejected": kicks[1]}
+    return arrays, meta
+
+
+def write_part(job: dict, arrays: dict, meta: dict) -> dict:
+    """Write a chunk's part file atomically; return its summary (what ``_read_part`` reads back)."""
     dsmod.save(job["path"], meta=meta, **arrays)
-    return {"chunk": job["chunk"], "kept": len(eps), "outcomes": outcomes, "steps": int(sum(steps))}
+    return {"chunk": job["chunk"], "kept": len(arrays["episode_seed"]), "outcomes": meta["outcomes"],
+            "steps": meta["steps"]}
+
+
+def collect_chunk(job: dict) -> dict:
+    """Run the attempts of one chunk; write its part file atomically; return its summary."""
+    return write_part(job, *chunk_data(job))
 
 
 def _part_path(parts: Path, c: int) -> Path:
@@ -358,24 +371,70 @@ def _run_serial(job: Job, book: _Book) -> None:
         book.finished(next_c, collect_chunk(job.chunk_job(next_c)))
 
 
-def _run_parallel(job: Job, book: _Book, workers: int) -> None:
-    next_c = 0
-    with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker) as pool:
-        pending = {}
+class _Pool:
+    """The chunk jobs in a process pool on this machine: each worker writes its own parts."""
+
+    def __init__(self, workers: int):
+        self.slots = workers
+        self.pool = ProcessPoolExecutor(max_workers=workers, initializer=_init_worker)
+
+    def submit(self, chunk_job: dict):
+        return self.pool.submit(collect_chunk, chunk_job)
+
+    def first(self, handles):
+        return next(iter(_wait_first(handles)))
+
+    def result(self, handle) -> dict:
+        return handle.result()
+
+    def close(self, handles) -> None:
+        for fut in handles:
+            fut.cancel()
+        self.pool.shutdown()
+
+
+class _Ray:
+    """The chunk jobs as Ray tasks (``pierflow.cluster``): a task returns the chunk's arrays and the
+    driver writes its part, so the nodes share no disk."""
+
+    def __init__(self, cluster):
+        self.cluster, self.slots, self.jobs = cluster, cluster.slots, {}
+
+    def submit(self, chunk_job: dict):
+        ref = self.cluster.submit(chunk_data, chunk_job)
+        self.jobs[ref] = chunk_job
+        return ref
+
+    def first(self, handles):
+        return self.cluster.first(handles)
+
+    def result(self, handle) -> dict:
+        return write_part(self.jobs.pop(handle), *self.cluster.get(handle))
+
+    def close(self, handles) -> None:
+        self.cluster.cancel(handles)
+
+
+def _run_parallel(job: Job, book: _Book, runner) -> None:
+    """Chunks on ``runner`` (``_Pool`` or ``_Ray``), ``2 * runner.slots`` at a time while more
+    successes are expected to be needed; the rest are cancelled when the target is reached, on
+    an error or on Ctrl-C (a finished part is on disk; an unfinished one was never written)."""
+    next_c, pending = 0, {}
+    try:
         while not book.reached() and not book.stop:
-            while len(pending) < 2 * workers and (book.want_more(pending) or not pending):
+            while len(pending) < 2 * runner.slots and (book.want_more(pending) or not pending):
                 while next_c in book.done or next_c in pending.values():
                     next_c += 1
                 if book.max_chunks is not None and book.ran + len(pending) >= book.max_chunks:
                     break
-                pending[pool.submit(collect_chunk, job.chunk_job(next_c))] = next_c
+                pending[runner.submit(job.chunk_job(next_c))] = next_c
                 next_c += 1
             if not pending:
                 break
-            fut = next(iter(_wait_first(pending)))
-            book.finished(pending.pop(fut), fut.result())
-        for fut in list(pending):
-            fut.cancel()
+            handle = runner.first(pending)
+            book.finished(pending.pop(handle), runner.result(handle))
+    finally:
+        runner.close(list(pending))
 
 
 def _join(job: Job, n_chunks: int, target: int):
@@ -409,7 +468,7 @@ def _join(job: Job, n_chunks: int, target: int):
 def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), solver: str = "fatrop",
             perturb_prob: float = P_PERTURB, chunk: int = CHUNK, progress: bool = True,
             keep_parts: bool = False, max_chunks: int | None = None, command: str | None = None,
-            protocol=None, family: str = "train", driver: Driven | None = None):
+            protocol=None, family: str = "train", driver: Driven | None = None, ray: str | None = None):
     """Collect ``rollouts`` kept expert episodes into ``out`` (see the module docstring).
 
     Episodes run under ``protocol`` (default ``paper``): only those that reach the goal within
@@ -419,7 +478,9 @@ def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), s
     Returns the written ``Dataset`` otherwise.  ``family`` picks the training range
     (``training_range``: the paper's ``train``, or ``broad`` for ``broad-train``).  ``driver``: a
     ``Driven`` whose policy drives while the expert labels (DAgger, ``pierflow.eval.dagger.collect``);
-    ``rollouts`` then counts driven episodes, kept whatever their outcome.
+    ``rollouts`` then counts driven episodes, kept whatever their outcome.  ``ray`` (``"local"``
+    or a cluster's address) runs the chunks as Ray tasks instead of ``workers`` processes: the
+    same chunks, so the same arrays (``dataset.content_hash``); ``meta["executor"]`` says how it ran.
     """
     from ..progress import bar as progress_bar
     _check_args(rollouts, workers, chunk, seed)
@@ -436,7 +497,7 @@ def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), s
     if bar is not None:
         bar.update(min(target, book.prefix_kept()[0]))
     try:
-        (_run_serial(job, book) if workers == 1 else _run_parallel(job, book, workers))
+        executor = _execute(job, book, workers, ray)
     finally:
         if bar is not None:
             bar.close()
@@ -449,7 +510,8 @@ def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), s
             "solver": solver, "expert": _expert_meta(solver), "perturb": {
                 "prob": perturb_prob, "sigma_pos": SIGMA_POS, "sigma_vel": SIGMA_VEL,
                 "applied": tally["kicks"], "rejected_unsafe": tally["kicks_rejected"]},
-            "constants": _constants(), "protocol": job.protocol.to_dict(), "workers": workers,
+            "constants": _constants(), "protocol": job.protocol.to_dict(), "workers": executor.pop("workers"),
+            "executor": executor,
             "wall_s": round(time.perf_counter() - t0, 2), "resumed_chunks": resumed,
             "command": command or "pierflow.expert.collect.collect",
             "scenario_index": f"{seed} * {SEED_STRIDE} + shard_i * ({SEED_STRIDE} // shard_n) + attempt"}
@@ -458,6 +520,21 @@ def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), s
     if not keep_parts:
         shutil.rmtree(job.parts, ignore_errors=True)
     return full
+
+
+def _execute(job: Job, book: _Book, workers: int, ray: str | None) -> dict:
+    """Run the chunks still missing (one process, a pool, or Ray); how they ran, for ``meta``
+    (``workers``: the chunks run at once; the content hash covers the arrays only, not this)."""
+    if ray is not None:
+        from ..cluster import Cluster
+        with Cluster(ray) as cluster:
+            _run_parallel(job, book, _Ray(cluster))
+            return dict(cluster.describe(), workers=cluster.slots)
+    if workers == 1:
+        _run_serial(job, book)
+    else:
+        _run_parallel(job, book, _Pool(workers))
+    return {"kind": "processes", "workers": workers}
 
 
 def _wait_first(pending):
@@ -523,6 +600,8 @@ def add_collect_arguments(p, perturb: float = P_PERTURB, out=None) -> None:
     """The options ``collect`` shares with ``dagger`` (``pierflow.eval.dagger``)."""
     p.add_argument("--rollouts", type=int, default=2000, help="episodes to keep (paper: 2000 successful ones)")
     p.add_argument("--workers", type=int, default=1, help="parallel processes, one solver each")
+    from ..cluster import add_argument as add_ray
+    add_ray(p, "the chunks (--workers is then not used)")
     p.add_argument("--seed", type=int, default=0, help="selects a block of training-family scenarios")
     p.add_argument("--family", default="paper", help="paper (the train range) or broad (broad-train)")
     p.add_argument("--shard", default=None, help="i/n: collect the i-th of n disjoint slices")
@@ -551,9 +630,12 @@ def _cli_collect(args) -> int:
     t0 = time.perf_counter()
     ds = collect(args.rollouts, args.out, workers=args.workers, seed=args.seed, shard=parse_shard(args.shard),
                  solver=args.solver, perturb_prob=args.perturb, chunk=args.chunk, progress=not args.no_progress,
-                 keep_parts=args.keep_parts, command=cmd, protocol=args.protocol, family=args.family)
+                 keep_parts=args.keep_parts, command=cmd, protocol=args.protocol, family=args.family,
+                 ray=args.ray)
+    how = (f"on Ray ({ds.meta['workers']} CPUs, {ds.meta['executor']['nodes']} node(s))" if args.ray
+           else f"with {args.workers} worker(s)")
     print(f"wrote {args.out}: {ds.summary()}; {ds.meta['attempts']} attempts in "
-          f"{time.perf_counter() - t0:.1f} s with {args.workers} worker(s)")
+          f"{time.perf_counter() - t0:.1f} s {how}; content hash {dsmod.content_hash(ds)[:16]}")
     return 0
 
 
