@@ -22,10 +22,12 @@ cluster test and the ``ray-speedup`` study use it) and stops them, whatever happ
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -186,14 +188,17 @@ class LocalCluster:
     """A head and ``len(cpus) - 1`` worker nodes on this machine, started with ``ray start --block``
     (each node its own raylet and object store), stopped on exit whatever happened.
 
-    ``address`` is what ``--ray ADDRESS`` takes.  ``env`` is added to the nodes' environment (the
+    ``address`` is what ``--ray ADDRESS`` takes; the nodes' logs are under ``temp_dir`` (removed
+    after a clean exit when the folder was made here).  ``env`` is added to the nodes' environment (the
     test marks its worker processes with it).  The nodes listen on 127.0.0.1 when this machine has
     no other address (a network namespace with only the loopback: the cluster test runs in one).
     """
 
     def __init__(self, cpus=(1, 1), temp_dir=None, env=None, timeout_s: float = 120.0):
         self.cpus, self.timeout_s = tuple(int(c) for c in cpus), timeout_s
-        self.temp_dir = Path(temp_dir or f"/tmp/pierflow-ray-{os.getpid()}")
+        # Ray's socket paths must stay under 108 bytes: a short folder of its own under /tmp
+        self.temp_dir = Path(temp_dir or tempfile.mkdtemp(prefix="pfray-", dir="/tmp"))
+        self._own_dir = temp_dir is None
         self.env = dict(os.environ, RAY_AUTH_MODE="disabled", **(env or {}))
         self.port = free_port()
         self.address = f"127.0.0.1:{self.port}"
@@ -253,8 +258,10 @@ class LocalCluster:
             p.wait()
         self.procs = []
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, kind, *exc) -> None:
         self.stop()
+        if self._own_dir and kind is None:          # the nodes' logs stay when something failed
+            shutil.rmtree(self.temp_dir, ignore_errors=True)
 
 
 def _listening(port: int) -> bool:

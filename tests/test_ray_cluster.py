@@ -1,0 +1,189 @@
+"""Ray on a real cluster: a head and a worker node on this machine, the same bytes as the process pool.
+
+The cluster runs in a network namespace of its own whose only interface is the loopback, so
+every address it uses is 127.0.0.1 (Ray would otherwise pick the machine's address).  This file
+is also the driver run inside that namespace (``python tests/test_ray_cluster.py OUTDIR``): it
+starts the two nodes (``pierflow.cluster.LocalCluster``), runs a collection that is stopped and
+resumed with a worker killed mid-run, a Ctrl-C'd collection and a benchmark through the
+cluster's address, writes what it saw to ``OUTDIR/report.json`` and always stops the nodes.
+The test compares those outputs with the process pool's.
+"""
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+ROLLOUTS = 4
+KW = dict(chunk=1, progress=False, perturb_prob=0.05)
+BENCH = dict(controllers=("mpc",), episodes=4, seed=70)
+MARK = "PIERFLOW_CLUSTER_TEST"
+
+
+# ----------------------------------------------------------------------------------------
+# the driver, inside the namespace
+# ----------------------------------------------------------------------------------------
+def _loopback_up() -> None:
+    """Bring ``lo`` up (a new network namespace starts with it down): SIOCGIFFLAGS / SIOCSIFFLAGS."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        req = struct.pack("16sH14s", b"lo", 0, bytes(14))
+        flags = struct.unpack("16sH14s", fcntl.ioctl(s, 0x8913, req))[1]
+        fcntl.ioctl(s, 0x8914, struct.pack("16sH14s", b"lo", flags | 0x1, bytes(14)))
+
+
+def _workers(mark: str, title: str) -> list[int]:
+    """Pids of this cluster's worker processes (environment ``MARK=mark``) running task ``title``."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            if not (d / "cmdline").read_bytes().startswith(f"ray::{title}".encode()):
+                continue
+            if f"{MARK}={mark}".encode() in (d / "environ").read_bytes().split(b"\0"):
+                pids.append(int(d.name))
+        except OSError:
+            continue
+    return pids
+
+
+class Killer(threading.Thread):
+    """Kills the first worker seen running ``title`` (SIGKILL), once, after ``delay_s`` in its task."""
+
+    def __init__(self, mark: str, title: str, delay_s: float = 0.5):
+        super().__init__(daemon=True)
+        self.mark, self.title, self.delay_s = mark, title, delay_s
+        self.killed: int | None = None
+        self.done = threading.Event()
+
+    def run(self) -> None:
+        while not self.done.is_set() and self.killed is None:
+            pids = _workers(self.mark, self.title)
+            if pids:
+                time.sleep(self.delay_s)
+                if pids[0] in _workers(self.mark, self.title):
+                    os.kill(pids[0], signal.SIGKILL)
+                    self.killed = pids[0]
+            time.sleep(0.05)
+
+
+def _interrupted_collection(address: str, out: Path, mark: str) -> dict:
+    """Ctrl-C (SIGINT to this process) once a part is written: no dataset, only whole parts, no task left."""
+    from pierflow.expert import collect
+    parts = out.with_name(out.name + ".parts")
+
+    def interrupt():
+        while not list(parts.glob("chunk_*.npz")):
+            time.sleep(0.05)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    threading.Thread(target=interrupt, daemon=True).start()
+    try:
+        collect.collect(40, out, ray=address, seed=3, **KW)
+        stopped = False
+    except KeyboardInterrupt:
+        stopped = True
+    time.sleep(2.0)
+    readable = []
+    for f in sorted(parts.glob("chunk_*.npz")):
+        from pierflow.expert import dataset
+        readable.append(dataset.load(f).meta["chunk"])
+    return {"stopped": stopped, "final_exists": out.exists(), "parts": readable,
+            "stray": sorted(p.name for p in parts.iterdir() if p.suffix != ".npz" and p.name != "collection.json"),
+            "still_running": len(_workers(mark, "chunk_data"))}
+
+
+def drive(outdir: Path) -> None:
+    """Everything that needs the cluster; the report the test reads."""
+    _loopback_up()
+    os.environ["RAY_AUTH_MODE"] = "disabled"         # as the nodes: a private namespace, no other client
+    from pierflow.cluster import Cluster, LocalCluster
+    from pierflow.expert import collect
+    mark = str(os.getpid())
+    report: dict = {}
+    with LocalCluster(cpus=(1, 1), env={MARK: mark}) as nodes:
+        with Cluster(nodes.address) as cluster:
+            nodes.wait_nodes()
+            report["describe"] = cluster.describe()
+            out = outdir / "ray.npz"
+            report["first"] = collect.collect(ROLLOUTS, out, ray=nodes.address, max_chunks=2, **KW) is None
+            killer = Killer(mark, "chunk_data")
+            killer.start()
+            ds = collect.collect(ROLLOUTS, out, ray=nodes.address, **KW)
+            killer.done.set()
+            report.update(killed=killer.killed, resumed=ds.meta["resumed_chunks"], meta=ds.meta)
+            report["ctrl_c"] = _interrupted_collection(nodes.address, outdir / "stopped.npz", mark)
+            report["bench"] = _bench(nodes.address, outdir / "bench-ray.json")
+    (outdir / "report.json").write_text(json.dumps(report, default=str))
+
+
+def _bench(address: str, out: Path) -> str | None:
+    """A small benchmark through the cluster (once the runner has a Ray strategy)."""
+    return None
+
+
+# ----------------------------------------------------------------------------------------
+# the test, outside
+# ----------------------------------------------------------------------------------------
+def _namespace() -> list[str]:
+    """``unshare`` into a new network namespace (as root; otherwise with a user namespace too)."""
+    return ["unshare", "--net", *([] if os.geteuid() == 0 else ["--map-root-user"]), "--"]
+
+
+@pytest.fixture(scope="module")
+def cluster_run(tmp_path_factory):
+    outdir = tmp_path_factory.mktemp("ray-cluster")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.run([*_namespace(), sys.executable, __file__, str(outdir)], env=env, timeout=300,
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert proc.returncode == 0, proc.stdout[-4000:]
+    return outdir, json.loads((outdir / "report.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def pool_dataset(tmp_path_factory):
+    from pierflow.expert import collect
+    return collect.collect(ROLLOUTS, tmp_path_factory.mktemp("pool") / "pool.npz", workers=2, **KW)
+
+
+def test_two_nodes_on_the_loopback(cluster_run):
+    _, report = cluster_run
+    assert report["describe"]["nodes"] == 2 and report["describe"]["cpus"] == 2
+    assert report["describe"]["address"].startswith("127.0.0.1:")
+
+
+def test_collection_on_the_cluster_is_the_pools(cluster_run, pool_dataset):
+    """Stopped after two chunks, resumed with a worker killed mid-task: the pool's arrays, counts and attempts."""
+    from pierflow.expert import dataset
+    outdir, report = cluster_run
+    assert report["first"] and report["resumed"] == 2
+    assert report["killed"] is not None                     # a worker really died, and Ray ran its task again
+    ray_ds = dataset.load(outdir / "ray.npz")
+    assert dataset.content_hash(ray_ds) == dataset.content_hash(pool_dataset)
+    how = ("executor", "workers", "wall_s", "resumed_chunks")
+    assert {k: v for k, v in ray_ds.meta.items() if k not in how} == \
+           {k: v for k, v in pool_dataset.meta.items() if k not in how}
+    assert ray_ds.meta["executor"]["kind"] == "ray" and pool_dataset.meta["executor"]["kind"] == "processes"
+
+
+def test_ctrl_c_cancels_and_leaves_whole_parts(cluster_run):
+    _, report = cluster_run
+    c = report["ctrl_c"]
+    assert c["stopped"] and not c["final_exists"]
+    assert c["parts"] and not c["stray"]                    # finished parts are whole; nothing half-written
+    assert c["still_running"] == 0                          # the cancelled tasks' workers were stopped
+
+
+if __name__ == "__main__":
+    drive(Path(sys.argv[1]))
