@@ -8,7 +8,7 @@ import pierflow
 
 PKG = Path(pierflow.__file__).resolve().parent
 # the book's order; the base modules come first, the top-level assemblers last
-RANK = {"config": 0, "errors": 0, "io": 0, "progress": 0, "threads": 0,
+RANK = {"config": 0, "errors": 0, "io": 0, "progress": 0, "threads": 0, "cluster": 0,
         "env": 1, "expert": 2, "policies": 3, "registry": 3.5, "eval": 4, "deploy": 5,
         "viz": 6, "book": 7, "exercises": 7, "reproduce": 7, "cli": 8, "__main__": 9, "__init__": 9,
         "kinematics": 9, "scenarios": 9, "sim": 9}          # the short paths of pierflow.env's modules

@@ -238,11 +238,12 @@ class DiffusionPolicy(PolicyModel):
         """
         x0 = self.gamma_scale * actions.reshape(actions.shape[0], -1)
         if noise is None:
-            noise = torch.randn(x0.shape, generator=torch.Generator().manual_seed(t))
+            # drawn on the CPU (the same draws on every device), then moved where the data is
+            noise = torch.randn(x0.shape, generator=torch.Generator().manual_seed(t), device="cpu").to(x0.device)
         c = ddpm_coefficients(self.alphas_cumprod, int(t), int(t) - 1)
         x_t = c["sqrt_a"] * x0 + c["sqrt_1ma"] * noise
         with torch.inference_mode():
-            out = self.net(obs, x_t, torch.full((x0.shape[0],), t / self.T))
+            out = self.net(obs, x_t, torch.full((x0.shape[0],), t / self.T, device=x0.device))
             x0_hat, _ = split_prediction(x_t, out, c, self.clip, self.prediction_type)
         return float(torch.mean((x0_hat - x0) ** 2)) / self.gamma_scale ** 2
 
