@@ -150,12 +150,12 @@ def test_fatrop_matches_ipopt_first_command():
 
 
 def test_plan_batch_keeps_one_warm_start_per_episode():
-    """run_batch (lockstep) gives the same outcomes as one-by-one episodes."""
+    """run_batch (lockstep) gives every episode the row of the episode run alone: each warm start is
+    kept under its episode (``View.episode``), whichever episodes finish first."""
     from pierflow.env.sim import run_batch, run_episode
-    cases = scenarios.suite("eval", 2, start=7)
-    one = [run_episode(c, make_controller()) for c in cases]
+    cases = scenarios.suite("eval", 3, start=7)
     ctl = make_controller()
-    batch = run_batch(cases, ctl)
-    for a, b in zip(one, batch):
-        assert a.outcome == b.outcome
-        assert abs(a.time_s - b.time_s) <= 0.1
+    one = [run_episode(c, ctl).row("mpc") for c in cases]
+    batch = [r.row("mpc") for r in run_batch(cases, make_controller())]
+    assert batch == one
+    assert len({r["time_s"] for r in one}) > 1           # the episodes end apart: rows leave the batch

@@ -92,8 +92,9 @@ def test_non_finite_input_never_reaches_the_chassis():
                              np.array([[np.nan, 0.5, 0.0]]))
     assert np.array_equal(out, np.zeros((1, 3))) and sh.stops == 2
     sim = BatchSim([_head_on()])
-    sim.send(S.wrap(Straight()), np.array([[np.inf, 0.0, 0.0]]))
-    assert np.all(np.isfinite(sim.state)) and sim.filter_record(0)["stops"] == 1
+    straight = S.wrap(Straight())
+    sim.send(straight, np.array([[np.inf, 0.0, 0.0]]))
+    assert np.all(np.isfinite(sim.state)) and straight.filter_record(0)["stops"] == 1
 
 
 def test_lockstep_equals_episode_by_episode():
@@ -145,8 +146,29 @@ def test_a_stale_perception_never_speeds_the_robot_up():
     near = (np.array([[[0.5, 0.05, -0.5, 0.0, 0.25]]]), np.ones((1, 1), bool))
     u = np.array([[0.3, 0.0, 0.0]])
     assert np.linalg.norm(sh.filter_commands(sim.state, near[0], near[1], u)[0, :2]) > 0.3
-    sim.send(sh, u, perceived=near, cap=True)
-    assert np.linalg.norm(sim.u_prev[0, :2]) <= 0.3 + 1e-12
+    capped = sh.filter_commands(sim.state, near[0], near[1], u, episode=[0], cap=True)
+    assert np.linalg.norm(capped[0, :2]) <= 0.3 + 1e-12
+    assert sh.filter_record(0)["capped"] == 1 and sh.filter_record(0)["changed"] == 1
+
+
+def test_the_filter_counts_its_own_interventions_per_episode():
+    """The shield keeps each episode's counts (the runners say which rows are which episodes); a call
+    without episodes (the latency protocol's) counts nothing, and ``reset`` forgets them."""
+    sh = S.wrap(Straight(), margin=0.05, alpha=2.0)
+    state = np.zeros((2, 6))
+    obst = np.array([[[0.5, 0.0, -0.5, 0.0, 0.25]], [[5.0, 5.0, 0.0, 0.0, 0.25]]])
+    mask = np.ones((2, 1), bool)
+    u = np.array([[0.8, 0.0, 0.0], [0.8, 0.0, 0.0]])
+    sh.filter_commands(state, obst, mask, u)
+    assert sh.filter_record(0) is None
+    for _ in range(3):
+        out = sh.filter_commands(state, obst, mask, u, episode=[4, 2])
+    near, far = sh.filter_record(4), sh.filter_record(2)
+    assert near["commands"] == far["commands"] == 3 and near["changed"] == 3 and far["changed"] == 0
+    assert near["dv_sum"] == pytest.approx(3 * np.linalg.norm(out[0, :2] - u[0, :2]), abs=1e-6)
+    assert far["dv_max"] == 0.0 and sh.filter_record(0) is None and "capped" not in near
+    sh.reset()
+    assert sh.filter_record(4) is None
 
 
 @pytest.mark.parametrize("faults", [None, "lidar-drop=0.5,latency-spike=0.2:150"])

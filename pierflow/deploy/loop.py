@@ -47,7 +47,7 @@ import numpy as np
 from ..config import DT, F_CTRL, F_PLAN, E, H
 from ..env.controller import View
 from ..env.scenarios import Scenario
-from ..env.sim import BatchSim
+from ..env.sim import BatchSim, filter_record
 from ..registry import load_controller
 from .buffer import EPS, CommandBuffer
 from .errors import DeployError
@@ -270,10 +270,10 @@ class _Episode:
         else:
             age = round(t - self.buf.t_frame, 6)
             self.plans[pid]["executed"] += 1
-        if pid is not None and self.ctrl.filters:     # a safety filter, on the robot at 20 Hz
-            self.sim.send(self.ctrl, np.asarray(u, float)[None], perceived=self._tracks(t), cap=self._stale(t))
-        else:
-            self.sim.step(np.asarray(u, float)[None])
+        if pid is not None and self.ctrl.filters:     # a safety filter, on the robot at 20 Hz, on its tracks
+            u = self.ctrl.filter_commands(self.sim.state, *self._tracks(t), np.asarray(u, float)[None],
+                                          episode=[0], cap=self._stale(t))[0]
+        self.sim.step(np.asarray(u, float)[None])
         executed = self.sim.u_prev[0].copy()           # the command as the chassis took it (saturated)
         self.trace.append({"t": round(t, 6), "pose": [round(float(x), 5) for x in now[0][:3]],
                            "command": [round(float(x), 5) for x in executed], "plan_age_s": age,
@@ -303,7 +303,8 @@ class _Episode:
         fd = self.fl.describe()
         fd["injected"] = self.injected
         episode = self.sim.result(0, latency_ms=self.lat_ms, trajectory=np.array(self.traj),
-                                  commands=np.array(self.commands).reshape(-1, 3), plans=self.plans)
+                                  commands=np.array(self.commands).reshape(-1, 3), plans=self.plans,
+                                  filter=filter_record(self.ctrl, 0))
         timing = {"f_plan_hz": F_PLAN, "f_ctrl_hz": F_CTRL, "E": E, "H": H, "dt": DT, "frame_phase_s": self.phase}
         return DeployResult.from_episode(
             episode, controller=self.name, compute_ms=self.comp_ms, perception_ms=self.perc_ms,

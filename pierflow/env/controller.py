@@ -109,10 +109,11 @@ class Controller:
         """Chunks ``(N, H, 3)`` for a batched view; default: one ``plan`` per episode."""
         return np.stack([self.plan(view.item(i)).chunk for i in range(len(view))])
 
-    def filter_commands(self, state, obstacles, mask, u) -> np.ndarray:
+    def filter_commands(self, state, obstacles, mask, u, episode=None) -> np.ndarray:
         """The commands ``(N, 3)`` sent to the chassis this step, given the world ``state (N, 6)``,
-        the perceived ``obstacles (N, n, 5)`` with ``mask (N, n)``, and the chunk's commands ``u``.
-        Default: ``u`` unchanged; a safety filter overrides it."""
+        the perceived ``obstacles (N, n, 5)`` with ``mask (N, n)``, and the chunk's commands ``u``;
+        ``episode`` (the runners') says which episode each row is.  Default: ``u`` unchanged; a
+        safety filter overrides it."""
         return u
 
     def network_forward(self, view: View):

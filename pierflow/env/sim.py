@@ -37,7 +37,6 @@ OUTCOMES = ("success", "collision", "timeout")
 LAG = 1.0 - math.exp(-DT / TAU_V)
 FREEZE_WINDOW_S = 3.0
 FREEZE_SPEED = 0.05
-FILTER_STATS = ("commands", "changed", "dv_sum", "dv_max", "stops", "capped")
 
 
 def saturate(u):
@@ -120,8 +119,6 @@ class BatchSim:
         self._update_clearance(self.state[:, :2], self.state[:, :2], self.obstacles, self.obstacles,
                                self.mask, np.ones(n, bool))
         self.speed_hist: list[np.ndarray] = []
-        # what a safety filter did to the executed commands (``send``): counts and |change| in m/s
-        self.filtered = {k: np.zeros(n) for k in FILTER_STATS}
 
     def __len__(self):
         return len(self.scenarios)
@@ -179,48 +176,18 @@ class BatchSim:
         self.done[idx[fin]] = True
         return idx[fin]
 
-    def send(self, controller: Controller, u, perceived=None, cap: bool = False) -> np.ndarray:
-        """Step with commands ``u (N, 3)`` after the controller's 20 Hz filter (``filter_commands``:
-        a safety filter on the current state and obstacles; unchanged for other controllers), and
-        count per episode what the filter changed against the saturated command.
-
-        ``perceived`` ``(obstacles (N, n, 5), mask (N, n))`` replaces the true obstacles (the
-        deployment's LiDAR tracks); ``cap`` scales a filtered command down to the chunk's speed
-        (the deployment, when perception is stale: the filter must not speed the robot up on
-        obstacles it no longer sees)."""
+    def send(self, controller: Controller, u) -> np.ndarray:
+        """Step with commands ``u (N, 3)`` after the controller's 20 Hz filter, when it has one
+        (``controller.filters``): ``filter_commands`` on the current state and true obstacles of
+        the running episodes, told which episodes they are so that the filter can count what it
+        changed in each (``policies.shield.Shield``)."""
         if not controller.filters:
             return self.step(u)
         act = np.flatnonzero(self.active)
         u = np.array(u, dtype=float)
-        raw = u[act]
-        obst, mask = perceived if perceived is not None else (self.obstacles[act], self.mask[act])
-        safe = np.array(controller.filter_commands(self.state[act], obst, mask, raw), dtype=float)
-        base = saturate(raw)
-        if cap:
-            speed, limit = np.linalg.norm(safe[:, :2], axis=1), np.linalg.norm(base[:, :2], axis=1)
-            over = speed > limit
-            safe[over, :2] *= (limit[over] / speed[over])[:, None]
-            self.filtered["capped"][act[over]] += 1
-        dv = np.linalg.norm(safe[:, :2] - base[:, :2], axis=1)
-        f = self.filtered
-        f["commands"][act] += 1
-        f["changed"][act] += np.any(np.abs(safe - base) > 1e-9, axis=1)
-        f["dv_sum"][act] += dv
-        f["dv_max"][act] = np.maximum(f["dv_max"][act], dv)
-        f["stops"][act] += ~np.all(np.isfinite(raw), axis=1)
-        u[act] = safe
+        u[act] = np.array(controller.filter_commands(self.state[act], self.obstacles[act], self.mask[act], u[act],
+                                                     episode=act), dtype=float)
         return self.step(u)
-
-    def filter_record(self, i: int) -> dict | None:
-        """Episode ``i``'s filter counts (``send``), or ``None`` when no filter ran."""
-        if not self.filtered["commands"][i]:
-            return None
-        f = {k: float(v[i]) for k, v in self.filtered.items()}
-        rec = {"commands": int(f["commands"]), "changed": int(f["changed"]), "stops": int(f["stops"]),
-               "dv_sum": round(f["dv_sum"], 6), "dv_max": round(f["dv_max"], 6)}
-        if f["capped"]:
-            rec["capped"] = int(f["capped"])        # the deployment's stale-perception cap acted
-        return rec
 
     def frozen(self, i: int) -> bool:
         """Whether episode ``i`` timed out while (nearly) standing still: the freezing robot."""
@@ -231,12 +198,20 @@ class BatchSim:
         return bool(np.mean(recent) < FREEZE_SPEED)
 
     def result(self, i: int, cls=None, **extra) -> "EpisodeResult":
-        """Episode ``i``'s record (``cls``: a subclass of ``EpisodeResult`` with more fields)."""
+        """Episode ``i``'s record (``cls``: a subclass of ``EpisodeResult`` with more fields; ``extra``:
+        its other fields, e.g. ``filter=filter_record(controller, i)``)."""
         clear = self.min_clearance[i]
         return (cls or EpisodeResult)(scenario=self.scenarios[i].id, outcome=str(self.outcome[i]),
                              time_s=float(self.t[i]), path_m=float(self.path[i]),
                              min_clearance_m=float(clear) if np.isfinite(clear) else None,
-                             frozen=self.frozen(i), filter=self.filter_record(i), **extra)
+                             frozen=self.frozen(i), **extra)
+
+
+def filter_record(controller: Controller, i: int) -> dict | None:
+    """Episode ``i``'s safety-filter counts, kept by the filter itself (``Shield.filter_record``);
+    ``None`` for a controller that does not filter or keeps no counts."""
+    record = getattr(controller, "filter_record", None) if controller.filters else None
+    return record(i) if record is not None else None
 
 
 @dataclass
@@ -249,7 +224,7 @@ class EpisodeResult:
     path_m: float
     min_clearance_m: float | None
     frozen: bool = False
-    filter: dict | None = None      # a safety filter's counts (``BatchSim.send``), None without one
+    filter: dict | None = None      # a safety filter's counts (``filter_record``), None without one
     latency_ms: list = field(default_factory=list)
     trajectory: np.ndarray | None = None
     commands: np.ndarray | None = None
@@ -288,7 +263,7 @@ class ChunkError(PierflowError, ValueError):
 def checked_chunks(chunks, controller: Controller, scenarios, steps) -> np.ndarray:
     """``chunks (n, H, 3)`` of ``n`` episodes as floats, or a ``ChunkError`` line naming the controller,
     the scenario and the step.  A filtered controller's non-finite command is its filter's counted stop
-    (``BatchSim.send``), so only shapes are checked for it."""
+    (``Shield.filter_commands``), so only shapes are checked for it."""
     who = getattr(controller, "name", type(controller).__name__)
     try:
         a = np.asarray(chunks, dtype=float)
@@ -341,7 +316,8 @@ def run_episode(scenario, controller: Controller, execute_steps: int | None = No
             cmds.append(sim.u_prev[0].copy())
             if sim.done[0]:
                 break
-    return sim.result(0, latency_ms=lat, trajectory=np.array(traj), commands=np.array(cmds), plans=plans)
+    return sim.result(0, latency_ms=lat, trajectory=np.array(traj), commands=np.array(cmds), plans=plans,
+                      filter=filter_record(controller, 0))
 
 
 def run_batch(scenarios, controller: Controller, execute_steps: int | None = None,
@@ -369,4 +345,4 @@ def run_batch(scenarios, controller: Controller, execute_steps: int | None = Non
         if progress is not None and len(fin):
             progress(len(fin))
         k += 1
-    return [sim.result(i) for i in range(n)]
+    return [sim.result(i, filter=filter_record(controller, i)) for i in range(n)]

@@ -62,7 +62,6 @@ EXPLORE_TURNS = (0.0, 1.2, -1.2)   # extra cold guesses when stuck [rad off the 
 EXPLORE_PROGRESS = 0.15           # "stuck": predicted approach to the goal over the horizon < this [m]
 EXPLORE_MIN_DIST = 0.5            # ... while farther than this from the goal [m]
 EXPLORE_EVERY = 10                # at most one exploration per this many solves
-BATCH_MATCH_M = 0.15              # plan_batch: a memory belongs to the robot within this [m]
 DUMMY_FAR = 100.0     # padded (absent) obstacles sit this far behind the robot, radius 0
 
 
@@ -371,7 +370,7 @@ class MPCController(Controller):
     def reset(self, scenario=None) -> None:
         self.nlp.reset()
         self._last_chunk, self._age = None, 0
-        self._batch_mem = []
+        self._batch_mem = {}        # plan_batch: episode -> its warm-start memory
 
     def plan(self, view: View) -> Plan:
         obstacles = select_world_obstacles(view, self.nlp.K)
@@ -407,26 +406,19 @@ class MPCController(Controller):
         self.nlp._prev, self.nlp._since_explore, self._last_chunk, self._age = mem
 
     def plan_batch(self, view: View) -> np.ndarray:
-        """One plan per episode of a batched view, each warm-started from *its own* previous
-        solution.  Rows are matched to the memories of the previous call by position (the
-        previous plan's predicted p_1 lies within BATCH_MATCH_M of the robot); unmatched rows
-        start cold."""
-        mems = getattr(self, "_batch_mem", [])
+        """One plan per episode of a batched view, each warm-started from *its own* episode's
+        previous solution, kept under ``view.episode`` (``sim.run_batch`` numbers its episodes; a
+        view without those numbers keys its rows by position).  An episode seen for the first time
+        starts cold, as ``plan`` does after ``reset``, so a lockstep batch makes the decisions of
+        its episodes run one by one."""
+        episodes = range(len(view)) if view.episode is None else np.asarray(view.episode).tolist()
         fresh = (None, EXPLORE_EVERY, None, 0)
-        chunks, new_mems = [], []
-        for i in range(len(view)):
-            v = view.item(i)
-            pos = np.asarray(v.state[:2], float)
-            best, best_d = None, BATCH_MATCH_M
-            for j, (p1, mem) in enumerate(mems):
-                d = float(np.linalg.norm(p1 - pos))
-                if d < best_d:
-                    best, best_d = j, d
-            self._restore(mems.pop(best)[1] if best is not None else fresh)
-            plan = self.plan(v)
+        chunks = []
+        for i, e in enumerate(episodes):
+            self._restore(self._batch_mem.get(int(e), fresh))
+            plan = self.plan(view.item(i))
             chunks.append(plan.chunk)
-            new_mems.append((plan.info["pred"][1, :2].copy(), self._memory()))
-        self._batch_mem = new_mems
+            self._batch_mem[int(e)] = self._memory()
         self._restore(fresh)
         return np.stack(chunks)
 

@@ -271,6 +271,11 @@ def make_controller(**kwargs) -> CBFController:
     return CBFController(**kwargs)
 
 
+# the benchmark gives ``cbf`` the evaluation protocol's margin unless its keywords name one
+# (``pierflow.eval.runner.protocol_kwargs``); ``cbf-half-margin`` fixes its own
+make_controller.protocol_keywords = {"margin": "cbf_margin_m"}
+
+
 def make_half_margin(**kwargs) -> CBFController:
     """``"cbf-half-margin"``: the first reproduction's CBF (margin d_safe / 2), reported beside ``cbf``."""
     kwargs["margin"] = 0.5 * D_SAFE

@@ -78,6 +78,7 @@ class Shield(Controller):
             raise ValueError(f"the filter's kappa must be a finite rate >= 0 s/m, got {kappa!r}")
         self.qp = CBFController(alpha=self.alpha, margin=self.margin, max_constraints=max_constraints)
         self.stops = 0          # non-finite views or commands answered by a stop
+        self.counts: dict = {}  # per episode, what the filter did to its executed commands (``_count``)
 
     def __getattr__(self, attr):
         # backend, checkpoint_config, M, k, ... of the wrapped controller
@@ -92,6 +93,7 @@ class Shield(Controller):
 
     def reset(self, scenario=None) -> None:
         self.inner.reset(scenario)
+        self.counts = {}
 
     def plan(self, view: View) -> Plan:
         """The wrapped controller's plan; a stopping chunk when the view is not finite."""
@@ -123,12 +125,63 @@ class Shield(Controller):
         v, _ = self.qp.filter(u[:2], n, rhs)
         return np.array([v[0], v[1], u[2]])
 
-    def filter_commands(self, state, obstacles, mask, u) -> np.ndarray:
-        """``filter_command`` for a batch of rows.  Rows whose saturated command satisfies every
-        barrier row with room to spare (``_clear``, vectorised) pass unchanged, as the QP would
-        return them; the rest go through ``filter_command`` one by one.  A row's answer never
-        depends on the rows beside it."""
+    def filter_commands(self, state, obstacles, mask, u, episode=None, cap: bool = False) -> np.ndarray:
+        """``filter_command`` for a batch of rows, counted per episode when ``episode`` names each row's.
+
+        ``cap`` scales a filtered command down to the chunk's speed: the deployment asks for it when
+        perception is stale, as the filter must not speed the robot up on obstacles it no longer sees.
+        A row's answer never depends on the rows beside it."""
         u = np.asarray(u, dtype=float)
+        safe = np.array(self._filtered(state, obstacles, mask, u), dtype=float)
+        if not (cap or episode is not None):
+            return safe
+        base = saturate(u)
+        over = np.zeros(len(u), bool)
+        if cap:
+            speed, limit = np.linalg.norm(safe[:, :2], axis=1), np.linalg.norm(base[:, :2], axis=1)
+            over = speed > limit
+            safe[over, :2] *= (limit[over] / speed[over])[:, None]
+        if episode is not None:
+            self._count(np.atleast_1d(episode), u, base, safe, over)
+        return safe
+
+    def _count(self, episodes, u, base, safe, capped) -> None:
+        """Add one executed command per row to its episode's counts: changed or not (against the
+        saturated chunk command), the size of the change in m/s, a stop for non-finite input, a cap.
+        The counts are arrays indexed by episode (the runners number a batch's episodes 0..N-1)."""
+        episodes = np.asarray(episodes, int)
+        size = int(episodes.max()) + 1 if episodes.size else 0
+        have = len(self.counts.get("commands", ()))
+        if size > have:
+            self.counts = {k: np.concatenate([self.counts.get(k, np.zeros(0)), np.zeros(size - have)])
+                           for k in COUNTS}
+        c = self.counts
+        dv = np.linalg.norm(safe[:, :2] - base[:, :2], axis=1)
+        c["commands"][episodes] += 1
+        c["changed"][episodes] += np.any(np.abs(safe - base) > 1e-9, axis=1)
+        c["dv_sum"][episodes] += dv
+        c["dv_max"][episodes] = np.maximum(c["dv_max"][episodes], dv)
+        c["stops"][episodes] += ~np.all(np.isfinite(u), axis=1)
+        c["capped"][episodes] += capped
+
+    def filter_record(self, episode: int) -> dict | None:
+        """What the filter did in ``episode`` since the last ``reset``: executed commands, those it
+        changed, its stops, the sum and largest change in m/s, and the capped commands when the cap
+        acted; ``None`` when it filtered nothing there."""
+        i = int(episode)
+        if i >= len(self.counts.get("commands", ())) or not self.counts["commands"][i]:
+            return None
+        f = {k: float(v[i]) for k, v in self.counts.items()}
+        rec = {"commands": int(f["commands"]), "changed": int(f["changed"]), "stops": int(f["stops"]),
+               "dv_sum": round(f["dv_sum"], 6), "dv_max": round(f["dv_max"], 6)}
+        if f["capped"]:
+            rec["capped"] = int(f["capped"])        # the deployment's stale-perception cap acted
+        return rec
+
+    def _filtered(self, state, obstacles, mask, u) -> np.ndarray:
+        """The safe commands of a batch.  Rows whose saturated command satisfies every barrier row
+        with room to spare (``_clear``, vectorised) pass unchanged, as the QP would return them; the
+        rest go through ``filter_command`` one by one."""
         if len(u) == 1:            # one robot at 20 Hz: the same test in plain floats, without numpy's overhead
             row = u[0].tolist()
             if all(map(math.isfinite, row)):
@@ -150,6 +203,9 @@ class Shield(Controller):
     def __repr__(self) -> str:
         rate = f", kappa={self.kappa:g} s/m" if self.kappa else ""
         return f"<Shield margin={self.margin:g} m, alpha={self.alpha:g}/s{rate} around {self.inner!r}>"
+
+
+COUNTS = ("commands", "changed", "dv_sum", "dv_max", "stops", "capped")   # per episode (``Shield._count``)
 
 
 def _clear(state, obstacles, mask, u, margin: float, alpha: float, kappa: float = 0.0,
