@@ -160,18 +160,25 @@ def fields(schema) -> dict:
 
 def _is(value, hint) -> bool:
     """Whether a JSON value has the type ``hint`` (a float field takes an integer, never a bool)."""
-    origin = typing.get_origin(hint) or hint
-    if origin in (typing.Union, types.UnionType):
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
         return any(_is(value, h) for h in typing.get_args(hint))
     if hint is type(None):
         return value is None
-    if hint is float:
-        return isinstance(value, (int, float)) and not isinstance(value, bool)
-    if hint is int:
-        return isinstance(value, int) and not isinstance(value, bool)
-    if isinstance(origin, type) and issubclass(origin, dict) or typing.is_typeddict(hint):
+    if hint in (int, float):
+        return isinstance(value, (int, float) if hint is float else int) and not isinstance(value, bool)
+    if typing.is_typeddict(hint):
         return isinstance(value, dict)
-    return isinstance(value, origin)
+    return isinstance(value, typing.get_origin(hint) or hint)
+
+
+def describe(hint) -> str:
+    """A field's type in the words of ``book/results_schema.md`` ("number or null", "object", ...)."""
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return " or ".join(describe(h) for h in typing.get_args(hint))
+    origin = typing.get_origin(hint) or hint
+    words = {float: "number", int: "integer", str: "string", bool: "true or false", list: "list",
+             dict: "object", type(None): "null"}
+    return "object" if typing.is_typeddict(hint) else words[origin]
 
 
 def check_fields(record, schema, where: str) -> None:
@@ -184,13 +191,9 @@ def check_fields(record, schema, where: str) -> None:
                 raise BenchError(f"results: {where} lacks '{key}'")
             continue
         if not _is(record[key], hint):
-            raise BenchError(f"results: {where} has '{key}' = {record[key]!r}, not {_name(hint)}")
+            raise BenchError(f"results: {where} has '{key}' = {record[key]!r}, not {describe(hint)}")
         if typing.is_typeddict(hint):
             check_fields(record[key], hint, f"{where}'s '{key}'")
-
-
-def _name(hint) -> str:
-    return getattr(hint, "__name__", None) or str(hint).replace("typing.", "")
 
 
 # ----------------------------------------------------------------------------------------
