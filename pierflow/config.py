@@ -37,15 +37,14 @@ F_PLAN = 10          # perception / planning rate [Hz]
 F_CTRL = 20          # chassis control rate [Hz]
 E = F_CTRL // F_PLAN # commands executed per chunk before replanning
 M = 2                # parallel latent candidates
-M_BROAD = 24         # pierflow-broad's candidates, chosen on broad-val (book/trials.md, "How many candidates,
-                     # from the wider bank"); the paper family's policy keeps the paper's M = 2
-CHECKED_BROAD = 5     # commands of each candidate its selector scores (Eq. 10), chosen on broad-val
-                      # (book/trials.md, "How far ahead the broad selector looks"); elsewhere E
-LATENT_SCALE_BROAD = 2.0  # std of its latent bank's rows m >= 1, chosen on broad-val and the paper's val
-                          # cases (book/trials.md, "How wide the broad policy's latent bank is"); elsewhere 1
-TIE_BROAD = "nearest"   # its selector's tie goes to the chunk nearest the noise mean's (book/trials.md,
-                        # "Which candidate a tie goes to"); elsewhere the paper's lowest index
-PERCEIVE_BROAD = "threats"  # the obstacles its selector scores (Eq. 10): the K threats of S_t, as elsewhere
+# The broad family's policy (``pierflow-broad``) keeps the paper's network and changes its sampling
+# and selection, each setting chosen on broad-val cases (book/trials.md, "Where to find a trial", *the
+# broad selector*, names the trial of each); the paper family's policy keeps the values after "elsewhere".
+M_BROAD = 24              # its latent candidates; elsewhere M
+CHECKED_BROAD = 5         # commands of each candidate its selector scores (Eq. 10); elsewhere E
+LATENT_SCALE_BROAD = 2.0  # std of its latent bank's rows m >= 1; elsewhere 1
+TIE_BROAD = "nearest"     # a tie goes to the chunk nearest the noise mean's; elsewhere the lowest index
+PERCEIVE_BROAD = "threats"  # the obstacles its selector scores: the K threats of S_t, as elsewhere
 SELECT_MARGIN = D_SAFE  # inflated safety margin used by the feasibility selector [m]
 
 # --- observation dummies (our choice, documented in pierflow.env.observation) ------------------

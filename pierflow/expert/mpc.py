@@ -56,7 +56,8 @@ import numpy as np
 from ..config import D_SAFE, DT, R_ROB, V_MAX, H, K
 from ..env.controller import Controller, Plan, View
 
-# our weights (the paper gives none); chosen by the closed-loop runs reported in data/README.md
+# the stage and terminal weights of Eq. (1), ours (the paper gives none); W_col and W_lin make the slack
+# penalty exact (module docstring; chapter 02 shows what W_lin does in closed loop)
 WEIGHTS = {"w_goal": 1.0, "w_term": 10.0, "w_u": 0.01, "w_du": 0.2, "W_col": 1e4, "W_lin": 1e3}
 EXPLORE_TURNS = (0.0, 1.2, -1.2)   # extra cold guesses when stuck [rad off the goal direction]
 EXPLORE_PROGRESS = 0.15           # "stuck": predicted approach to the goal over the horizon < this [m]

@@ -18,14 +18,12 @@ so the QP, in the decision variable ``u = [v_x, v_y]`` (omega stays 0, as in the
 
 with each row divided by ``2 |d_i|`` (``n_i = d_i / |d_i|``): the same constraint, in m/s.
 It is solved by a real QP solver through ``casadi.conic``: OSQP (the default) or qpOASES
-(``solver="qpoases"``; beware: reusing one casadi qpOASES instance across changing QPs now and
-then returns a stale, non-optimal point with zero iterations, a known hotstart weakness of
-qpOASES that ``tests/test_cbf.py`` caught, so we do not use it by default).  Because the QP
-has only two variables, the default (``exact2d=True``) solves the hard QP by enumerating its active sets in numpy
-(``qp_2d_exact``: the unconstrained point, one projection per row, one vertex per pair of
-rows), which ``tests/test_cbf.py`` checks against OSQP and freshly built qpOASES instances;
-it only saves the solver-call overhead.  The relaxed QP below always
-goes through the solver.  When the hard QP is infeasible (obstacles closing
+(``solver="qpoases"``; why not by default: book/trials.md, "The CBF's QP solver").  Because the
+QP has only two variables, the default (``exact2d=True``) solves the hard QP by enumerating its
+active sets in numpy (``qp_2d_exact``: the unconstrained point, one projection per row, one vertex
+per pair of rows), which ``tests/test_cbf.py`` checks against OSQP and freshly built qpOASES
+instances; it only saves the solver-call overhead.  The relaxed QP below always goes through the
+solver.  When the hard QP is infeasible (obstacles closing
 in from several sides faster than the velocity box allows) the filter does not raise: it
 *relaxes and brakes*, solving
 
@@ -52,8 +50,8 @@ import numpy as np
 from ..config import D_SAFE, R_ROB, V_MAX, H
 from ..env.controller import Controller, Plan, View
 
-# margin: the MPC's d_safe (the paper protocol's ``cbf_margin_m``); the first reproduction used
-# half of it, kept as ``"cbf-half-margin"`` and as the ``lenient-15s`` protocol's margin
+# margin: the MPC's d_safe, the paper protocol's ``cbf_margin_m`` (book/trials.md, "The CBF's margin,
+# and which MPC makes the data"); ``"cbf-half-margin"`` and the ``lenient-15s`` protocol use half of it
 DEFAULTS = dict(k_p=1.5, alpha=2.0, margin=D_SAFE, max_constraints=8, rho=1e4, solver="osqp")
 
 
@@ -277,7 +275,7 @@ make_controller.protocol_keywords = {"margin": "cbf_margin_m"}
 
 
 def make_half_margin(**kwargs) -> CBFController:
-    """``"cbf-half-margin"``: the first reproduction's CBF (margin d_safe / 2), reported beside ``cbf``."""
+    """``"cbf-half-margin"``: the CBF with margin d_safe / 2 (the ``lenient-15s`` protocol's), reported beside ``cbf``."""
     kwargs["margin"] = 0.5 * D_SAFE
     ctl = make_controller(**kwargs)
     ctl.name = "cbf-half-margin"

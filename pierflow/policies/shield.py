@@ -21,8 +21,9 @@ already satisfies every row (after the chassis' own saturation) passes unchanged
 
 Non-finite input never reaches the chassis: a view with a non-finite observation is answered by
 a stopping chunk without asking the wrapped controller, and a non-finite command is replaced by a
-stop; both are counted (``stops``).  The runners count, per episode, the commands changed and the
-size of each change in m/s (``BatchSim.send``), which the benchmark reports beside the row.
+stop; both are counted (``stops``).  The filter counts what it does in each episode the runners
+name (``episode``): the commands it changed and the size of each change in m/s (``filter_record``),
+which the benchmark reports beside the row.
 
 The filter is a function of one row's state, obstacles and command, so lockstep batches and
 episode-by-episode runs give the same commands (``tests/test_shield.py``).
