@@ -29,7 +29,7 @@ from ..env import protocol as protocols
 from ..errors import PierflowError
 from ..io import atomic_write_json, read_json
 from ..registry import load_controller, unshielded
-from ..threads import set_threads
+from ..threads import using
 from . import bench
 from . import latency as lat
 from .stats import machine_info
@@ -111,10 +111,9 @@ def _variant(name, kw, scenarios, proto, latency_queries, batch_size, progress, 
     summary = bench.summarize(eps)
     summary.update(info)
     if latency_queries:
-        before = set_threads(None)
-        ctrl = load_controller(name, **kw)
-        block = lat.controller_block(ctrl, latency_queries, threads=1)
-        set_threads(before)
+        with using(None):                 # controller_block fixes its own count; ours comes back after
+            ctrl = load_controller(name, **kw)
+            block = lat.controller_block(ctrl, latency_queries, threads=1)
         summary["latency_ms"], summary["network_ms"] = block["latency_ms"], block["network_ms"]
         ck = getattr(ctrl, "checkpoint_config", None)
         if isinstance(ck, dict) and ck.get("sha256"):

@@ -100,7 +100,7 @@ def run(names, scenarios, source: dict, workers: int = 2, latency_queries: int |
                         "evaluation": {"learned": "lockstep (sim.run_batch)",
                                        "other": f"sim.run_episode in {workers} processes"}},
            "controllers": {}, "episodes": []}
-    for name, given in _entries(names):
+    for name, given in runner.entries(names):
         job = runner.Job(name, protocol_kwargs(name, controller_kwargs.get(name, {}), proto), proto, given)
         code = code_digest(name, given)   # before the run: the code that is about to be used
         with using(threads):
@@ -142,24 +142,6 @@ def _line(name: str, s: dict) -> str:
     return (f"{name:>22}: success {100 * s['success_rate']:.2f} %  collision {100 * s['collision_rate']:.2f} %  "
             f"timeout {100 * s['timeout_rate']:.2f} % (frozen {s['frozen']})  clearance {s['min_clearance_m']} m{lt}  "
             f"[{s['episodes']} episodes, {s['mode']}, {s['wall_s']:.1f} s]")
-
-
-def _entries(names) -> list[tuple[str, Controller | None]]:
-    """``(row name, instance or None)`` for names and ``Controller`` instances; names stay unique."""
-    out, seen = [], set()
-    for item in names:
-        if isinstance(item, Controller):
-            base = item.name if item.name != Controller.name else type(item).__name__
-            name = next(f"{base}-{i}" if i else base for i in range(len(names) + 1)
-                        if (f"{base}-{i}" if i else base) not in seen)
-            out.append((name, item))
-        elif isinstance(item, str):
-            out.append((item, None))
-            name = item
-        else:
-            raise BenchError(f"bench: a controller is a name or a pierflow.Controller, got {type(item).__name__}")
-        seen.add(name)
-    return out
 
 
 def write_outputs(doc, out=None, *, log=print) -> None:

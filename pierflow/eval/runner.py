@@ -270,6 +270,25 @@ def evaluate(name: str, scenarios, workers: int = 2, controller_kwargs: dict | N
 # ----------------------------------------------------------------------------------------
 # what a protocol asks of a controller, replays, availability
 # ----------------------------------------------------------------------------------------
+def entries(names) -> list[tuple[str, Controller | None]]:
+    """``(row name, instance or None)`` for the names and ``Controller`` instances of a benchmark; an
+    instance is named after its ``name`` (else its class), numbered where two would share one."""
+    out, seen = [], set()
+    for item in names:
+        if isinstance(item, Controller):
+            base = item.name if item.name != Controller.name else type(item).__name__
+            name = next(f"{base}-{i}" if i else base for i in range(len(names) + 1)
+                        if (f"{base}-{i}" if i else base) not in seen)
+            out.append((name, item))
+        elif isinstance(item, str):
+            out.append((item, None))
+            name = item
+        else:
+            raise BenchError(f"bench: a controller is a name or a pierflow.Controller, got {type(item).__name__}")
+        seen.add(name)
+    return out
+
+
 def protocol_kwargs(name: str, kwargs: dict, protocol=None) -> dict:
     """The controller keywords a protocol implies; explicit keywords win.  A factory declares them
     as ``protocol_keywords = {keyword: protocol field}`` (the CBF's ``margin`` is the protocol's
