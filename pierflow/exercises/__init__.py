@@ -65,6 +65,12 @@ def number(value, name: str) -> float:
     return x
 
 
+def on_val_cases(fn, name: str, cases: int, about: str) -> list[float]:
+    """The student's ``name(case)`` on validation cases ``0 .. cases-1``, each one finite number."""
+    from ..env import scenarios
+    return [number(call(fn, name, scenarios.sample(i, "val"), about=about), f"{name}(case)") for i in range(cases)]
+
+
 def array(value, name: str, shape=None) -> np.ndarray:
     """``value`` as a finite float array (of ``shape`` when given), or a :class:`Fail`."""
     try:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import array, call, expect, number, projection
+from . import array, call, expect, on_val_cases, projection
 
 CUTS = (0.007472, 0.028657, -0.017221)     # projections of the deepest cuts, val cases 0-3, W_lin = 0
 MISSES = (0.016907, -0.007472, 0.058306)   # projections of the largest one-step misses, val cases 0-2
@@ -45,10 +45,7 @@ def deepest_cut(fn) -> None:
 
 def one_step_miss(fn) -> None:
     """``one_step_miss(case)``: how far the simulated robot lands from the NLP's one-step prediction."""
-    from ..env import scenarios
-    got = [number(call(fn, "one_step_miss", scenarios.sample(i, "val"),
-                       about="the gap between predicted and simulated positions"), "one_step_miss(case)")
-           for i in range(3)]
+    got = on_val_cases(fn, "one_step_miss", 3, about="the gap between predicted and simulated positions")
     expect(all(0.0 < g < 0.2 for g in got),
            f"your misses {np.round(got, 4).tolist()} m should be small but positive: the NLP's first predicted "
            "position is where the robot would be if the chassis obeyed at once")

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import array, call, expect, number, projection
+from . import array, call, expect, on_val_cases, projection
 
 OTHER = (0.108143, 0.375633, -1.029713)   # projection of the shares on val cases 0-4
 
@@ -28,10 +28,7 @@ def feasibility(fn) -> None:
 
 def other_choice_share(fn) -> None:
     """``other_choice_share(case)``: how often PIER-Flow executes a candidate other than z0^(1)."""
-    from ..env import scenarios
-    got = [number(call(fn, "other_choice_share", scenarios.sample(i, "val"),
-                       about="how often the selector overrules the noise mean"), "other_choice_share(case)")
-           for i in range(5)]
+    got = on_val_cases(fn, "other_choice_share", 5, about="how often the selector overrules the noise mean")
     expect(all(0.0 <= g <= 1.0 for g in got), f"your shares {np.round(got, 3).tolist()} should lie in [0, 1]")
     expect(np.allclose(projection(got), OTHER, atol=0.02),
            f"your shares on validation cases 0-4 are {np.round(got, 3).tolist()}, not the hidden ones: run "

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import call, expect, number, projection
+from . import call, expect, number, on_val_cases, projection
 
 SLOPE = (0.017106, -0.017974, 0.087133)   # projection of the shipped latency slope [ms per step]
 SHIFT = (0.026825, 0.011413, 0.001062)    # projection of the k = 1 / k = 10 end-point shifts, val 0-2
@@ -37,10 +37,7 @@ def ms_per_step(fn) -> None:
 
 def candidate_shift(fn) -> None:
     """``candidate_shift(case)``: how far 10 Euler steps move the first chunk's end point from 1 step's."""
-    from ..env import scenarios
-    got = [number(call(fn, "candidate_shift", scenarios.sample(i, "val"),
-                       about="the end-point shift between k = 1 and k = 10"), "candidate_shift(case)")
-           for i in range(3)]
+    got = on_val_cases(fn, "candidate_shift", 3, about="the end-point shift between k = 1 and k = 10")
     expect(all(g >= 0 for g in got), f"your shifts {np.round(got, 4).tolist()} should be distances (>= 0)")
     expect(np.allclose(projection(got), SHIFT, atol=2e-3),
            f"your shifts on validation cases 0-2 are {np.round(got, 4).tolist()} m, not the hidden ones: plan the "
