@@ -12,13 +12,14 @@ The package's folders are the book's parts, and imports run from later parts to 
 * ``pierflow.deploy`` (10): the asynchronous loop under latency, LiDAR, the meshcat scene;
 * ``pierflow.viz``: the figures, one module per part.
 
-Top level: ``config``, ``errors``, ``io``, ``progress``, ``registry`` (``load_controller``),
+Top level: ``config``, ``errors``, ``io``, ``progress``, ``registry`` (each controller's facts, one
+``ControllerSpec`` each, and ``load_controller``),
 ``reproduce``, ``cli``, ``book``.  ``pierflow.kinematics``, ``pierflow.scenarios`` and
 ``pierflow.sim`` stay importable under those names (coursework uses them).
 """
 from .config import DT, OBS_DIM, E, H, K, M  # noqa: F401
 from .env.controller import Controller, Plan, View  # noqa: F401
-from .registry import load_controller, register  # noqa: F401
+from .registry import ControllerSpec, load_controller, register  # noqa: F401
 
 # ``pierflow.kinematics``, ``pierflow.scenarios`` and ``pierflow.sim`` (the documented short paths of
 # coursework) are small modules that hand over the ``pierflow.env`` ones: the same module objects,

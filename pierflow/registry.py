@@ -1,74 +1,238 @@
-"""The registry of controllers: ``load_controller(name)`` builds any of them by name.
+"""The registry of controllers: each controller's facts written once, and ``load_controller(name)``.
 
-Names map to factories by dotted path, so that importing the registry imports no model code.
-``<name>-shielded`` (and ``load_controller(name, shield=True)``) wraps a controller in the safety
-filter of ``pierflow.policies.shield``.
+A ``ControllerSpec`` holds everything the package knows about one controller: its factory (a
+``"module:attr"`` path, so that importing the registry imports no model code), the checkpoint
+and model kind it loads, its label and colour in the figures, whether it learns (its factory
+takes ``backend=``) and can be exported, the controller it filters and the filter's settings
+(``<name>-shielded`` rows, ``pierflow.policies.shield``), and the paper's figures for it
+(Table II, Table III, Table IV).  Every other table keyed by controller names is derived from
+``SPECS``: ``REGISTRY``, ``SHIELDED``, ``LEARNED``, ``PAPER_CONTROLLERS``, ``EXPORTABLE``,
+``CHECKPOINT_OF`` and ``MODEL_KINDS`` here, and with ``facts`` the viz labels and colours, the
+edge latency profiles (``pierflow.deploy.latency_models``) and the calibration's paper rows.
+A table's choice of rows (Table II's, the deployment's four) stays with that table, as a tuple
+of names that ``tests/test_registry_spec.py`` checks against the registry.
 
 A controller written outside the package gets a name three ways, as Gymnasium's environments do:
-``pierflow.register(name, factory)`` in Python; a ``module:attr`` spec (``--controllers
-my_module:MyController,mpc``), imported when it is loaded; or an entry point of an installed
-package in the group ``pierflow.controllers`` (``name = "module:attr"``).
+``pierflow.register(name, factory)`` (or ``register(ControllerSpec(...))``) in Python; a
+``module:attr`` spec (``--controllers my_module:MyController,mpc``), imported when it is loaded;
+or an entry point of an installed package in the group ``pierflow.controllers``
+(``name = "module:attr"``).
 """
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import importlib.metadata
+import operator
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Callable, Mapping
 
 from .env.controller import Controller
 from .errors import PierflowError
 
-# ----------------------------------------------------------------------------------------
-# registry
-# ----------------------------------------------------------------------------------------
-BASE = {
-    "goal": "pierflow.env.controller:GoToGoal",
-    "mpc": "pierflow.expert.mpc:make_controller",
-    "mpc-single-start": "pierflow.expert.mpc:make_single_start",
-    "cbf": "pierflow.policies.cbf:make_controller",
-    "cbf-half-margin": "pierflow.policies.cbf:make_half_margin",
-    "bc": "pierflow.policies.bc:make_controller",
-    "ddpm": "pierflow.policies.diffusion:make_ddpm",
-    "ddim": "pierflow.policies.diffusion:make_ddim",
-    "pierflow": "pierflow.policies.pierflow_controller:make_controller",
-    "pierflow-fp32": "pierflow.policies.pierflow_controller:make_fp32",
-    "pierflow-action-only": "pierflow.policies.pierflow_controller:make_action_only",
-    # the same recipes trained on the broad family (reproduce --profile broad)
-    "pierflow-broad": "pierflow.policies.pierflow_controller:make_broad",
-    "bc-broad": "pierflow.policies.bc:make_broad",
-    # the broad policy with a guard in front of the filter (pierflow.policies.guard; chapter 11)
-    "pierflow-broad-fallback": "pierflow.policies.guard:make_broad_fallback",
-    "pierflow-broad-simplex": "pierflow.policies.guard:make_broad_simplex",
-}
-PAPER_CONTROLLERS = ("mpc", "cbf", "bc", "ddpm", "ddim", "pierflow")
-# the learned controllers of Table II behind the safety filter, each a row beside the unfiltered one
-SHIELDED = {f"{n}-shielded": n for n in ("pierflow", "bc", "ddim", "ddpm", "pierflow-broad", "bc-broad",
-                                         "pierflow-broad-fallback", "pierflow-broad-simplex")}
 SHIELD_FACTORY = "pierflow.policies.shield:wrap"
-REGISTRY = {**BASE, **{name: SHIELD_FACTORY for name in SHIELDED}}
-# the learned controllers: their factories take ``backend=`` (``pierflow.policies.ort_backend.BACKENDS``);
-# ``pierflow-fp32`` takes it and stays on torch (it is the float32 twin by definition)
-LEARNED = ("bc", "ddpm", "ddim", "pierflow", "pierflow-fp32", "pierflow-action-only", "pierflow-broad", "bc-broad",
-           "pierflow-broad-fallback", "pierflow-broad-simplex", *SHIELDED)
-
-
 ENTRY_POINT_GROUP = "pierflow.controllers"
-USER: dict = {}   # pierflow.register: name -> factory (a callable or "module:attr")
+
+
+@dataclass(frozen=True)
+class PaperFigures:
+    """The paper's figures for one controller (``None``: the paper does not report it).
+
+    ``table2``: Table II (success, collision, timeout in %, min clearance m, mean / P95 latency ms;
+    RTX 3090).  ``table3``: Table III, ``{scenario: (mean, max latency ms)}`` on the Jetson Orin
+    Nano.  ``table4``: Table IV (success, collision, timeout in %).
+    """
+
+    table2: tuple | None = None
+    table3: Mapping | None = None
+    table4: tuple | None = None
+
+    def __post_init__(self):
+        if self.table3 is not None:
+            object.__setattr__(self, "table3", MappingProxyType(dict(self.table3)))
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """One controller, described once.
+
+    ``factory``: ``"module:attr"`` (or, for a registered controller, a callable) that
+    ``load_controller`` calls with the keywords.  ``checkpoint``: the file stem in
+    ``data/checkpoints`` it loads by default, and ``kind`` that checkpoint's model kind (the name
+    of the spec whose ``network``, ``"module:Class"``, builds it: ``networks.MODEL_KINDS``).
+    ``learned``: its factory takes ``backend=``.  ``exportable``: ``python -m pierflow export``
+    takes it.  ``filters``: the controller this row runs behind the safety filter, with the
+    filter's ``settings`` (``None``: ``shield.DEFAULTS``).  ``edge_floor``: the floor of its edge
+    latency model as a fraction of the mean (our choice; Table III gives no minimum);
+    ``edge_from``: the controller whose edge profile it takes, scaled by the two rows' Table II
+    latencies when the paper times both (the same network otherwise).
+    """
+
+    name: str
+    factory: str | Callable | None
+    checkpoint: str | None = None
+    kind: str | None = None
+    network: str | None = None
+    label: str | None = None
+    color: str | None = None
+    learned: bool = False
+    exportable: bool = False
+    filters: str | None = None
+    settings: Mapping | None = None
+    paper: PaperFigures = field(default_factory=PaperFigures)
+    edge_floor: float | None = None
+    edge_from: str | None = None
+
+    def __post_init__(self):
+        if self.settings is not None:
+            object.__setattr__(self, "settings", MappingProxyType(dict(self.settings)))
+
+
+def _shielded(of: ControllerSpec, settings: Mapping | None = None) -> ControllerSpec:
+    """``of`` behind the safety filter: its checkpoint, kind and ``learned``, its label with "+ filter"."""
+    return ControllerSpec(f"{of.name}-shielded", SHIELD_FACTORY, checkpoint=of.checkpoint, kind=of.kind,
+                          label=of.label and f"{of.label} + filter", learned=of.learned, filters=of.name,
+                          settings=settings)
+
+
+FLOW = "pierflow.policies.flow:FlowPolicy"
+_PF = "pierflow.policies.pierflow_controller"
+# the filter settings of the broad policies, chosen on broad-val by the rule of the record of trials:
+# BC-MLP's ("The safety filter's settings for the broad policies") and PIER-Flow's with its own
+# selector, 24 candidates from a bank of std 2 ("... for the shipped broad selector")
+BROAD = {"margin": 0.02, "alpha": 1.0}
+BROAD_FLOW = {"margin": 0.0, "alpha": 1.0}
+
+
+def _table3(ss, ms, sd, md) -> dict:
+    """A Table III row: (mean, max) latency in ms for each of the four deployment scenarios."""
+    return {"single-static": ss, "multi-static": ms, "single-dynamic": sd, "multi-dynamic": md}
+
+
+_BUILT_IN = (
+    ControllerSpec("goal", "pierflow.env.controller:GoToGoal", label="Go-to-goal", color="tab:olive"),
+    ControllerSpec("mpc", "pierflow.expert.mpc:make_controller", label="MPC", color="tab:gray", edge_floor=0.5,
+                   paper=PaperFigures(table2=(97.45, 0.00, 2.55, 0.206, 48.01, 52.24),
+                                      table3=_table3((69.22, 108.78), (80.98, 194.10), (74.45, 162.03),
+                                                     (85.10, 454.53)))),
+    ControllerSpec("mpc-single-start", "pierflow.expert.mpc:make_single_start", label="MPC (single start)",
+                   color="0.55"),
+    ControllerSpec("cbf", "pierflow.policies.cbf:make_controller", label="CBF", color="tab:orange", edge_floor=0.8,
+                   paper=PaperFigures(table2=(87.15, 0.00, 12.85, 0.309, 0.18, 0.18),
+                                      table3=_table3((3.27, 3.75), (3.36, 3.82), (3.27, 3.94), (3.39, 4.20)))),
+    ControllerSpec("cbf-half-margin", "pierflow.policies.cbf:make_half_margin", label="CBF (margin d_safe/2)",
+                   color="tab:red"),
+    ControllerSpec("bc", "pierflow.policies.bc:make_controller", checkpoint="bc", kind="bc",
+                   network="pierflow.policies.bc:BCPolicy", label="BC-MLP", color="tab:purple", learned=True,
+                   paper=PaperFigures(table2=(98.20, 0.30, 1.50, 0.202, 0.54, 0.55)), edge_from="pierflow"),
+    ControllerSpec("ddpm", "pierflow.policies.diffusion:make_ddpm", checkpoint="ddpm", kind="ddpm",
+                   network="pierflow.policies.diffusion:DiffusionPolicy", label="DDPM", color="tab:brown",
+                   learned=True, paper=PaperFigures(table2=(97.80, 1.35, 0.85, 0.189, 1077.24, 1081.10)),
+                   edge_from="ddim"),
+    ControllerSpec("ddim", "pierflow.policies.diffusion:make_ddim", checkpoint="ddpm", kind="ddpm", label="DDIM",
+                   color="tab:pink", learned=True, edge_floor=0.9,
+                   paper=PaperFigures(table2=(97.85, 1.40, 0.75, 0.189, 84.73, 85.41),
+                                      table3=_table3((692.10, 863.00), (691.51, 784.20), (693.00, 841.50),
+                                                     (694.94, 846.50)))),
+    ControllerSpec("pierflow", f"{_PF}:make_controller", checkpoint="pierflow", kind="pierflow", network=FLOW,
+                   label="PIER-Flow", color="tab:blue", learned=True, exportable=True, edge_floor=0.8,
+                   paper=PaperFigures(table2=(98.85, 0.00, 1.15, 0.201, 1.29, 1.40),
+                                      table3=_table3((5.32, 6.65), (5.33, 6.01), (5.35, 6.46), (5.36, 6.53)),
+                                      table4=(98.85, 0.00, 1.15))),
+    ControllerSpec("pierflow-fp32", f"{_PF}:make_fp32", checkpoint="pierflow", kind="pierflow",
+                   label="PIER-Flow (float32)", color="tab:green", learned=True, exportable=True,
+                   edge_from="pierflow"),
+    ControllerSpec("pierflow-action-only", f"{_PF}:make_action_only", checkpoint="pierflow-action-only",
+                   kind="pierflow-action-only", network=FLOW, label="Action-only RF", color="tab:cyan",
+                   learned=True, exportable=True, paper=PaperFigures(table4=(98.10, 0.10, 1.80)),
+                   edge_from="pierflow"),
+    # the same recipes trained on the broad family (reproduce --profile broad)
+    ControllerSpec("pierflow-broad", f"{_PF}:make_broad", checkpoint="pierflow-broad", kind="pierflow",
+                   label="PIER-Flow (broad)", color="navy", learned=True, exportable=True, edge_from="pierflow"),
+    ControllerSpec("bc-broad", "pierflow.policies.bc:make_broad", checkpoint="bc-broad", kind="bc",
+                   label="BC-MLP (broad)", color="indigo", learned=True, edge_from="bc"),
+    # the broad policy with a guard in front of the filter (pierflow.policies.guard; chapter 11)
+    ControllerSpec("pierflow-broad-fallback", "pierflow.policies.guard:make_broad_fallback",
+                   checkpoint="pierflow-broad", kind="pierflow", learned=True),
+    ControllerSpec("pierflow-broad-simplex", "pierflow.policies.guard:make_broad_simplex",
+                   checkpoint="pierflow-broad", kind="pierflow", learned=True),
+)
+_OWN = {s.name: s for s in _BUILT_IN}
+# the learned rows behind the safety filter, each beside the unfiltered one
+_FILTERED = {"pierflow": None, "bc": None, "ddim": None, "ddpm": None, "pierflow-broad": BROAD_FLOW,
+             "bc-broad": BROAD, "pierflow-broad-fallback": BROAD_FLOW, "pierflow-broad-simplex": BROAD_FLOW}
+SPECS: dict[str, ControllerSpec] = {**_OWN, **{f"{n}-shielded": _shielded(_OWN[n], s) for n, s in _FILTERED.items()}}
+USER: dict[str, ControllerSpec] = {}   # pierflow.register: name -> spec (its factory a callable or "module:attr")
+
+
+def facts(attr: str, specs: Mapping[str, ControllerSpec] | None = None) -> dict:
+    """``{name: spec.<attr>}`` (a dotted path, ``"paper.table2"``) for the specs where it is set."""
+    get = operator.attrgetter(attr)
+    return {name: get(s) for name, s in (SPECS if specs is None else specs).items()
+            if get(s) is not None and get(s) is not False}
+
+
+# ----------------------------------------------------------------------------------------
+# the tables derived from the specs
+# ----------------------------------------------------------------------------------------
+REGISTRY = facts("factory")                                   # name -> "module:attr"
+SHIELDED = facts("filters")                                   # <name>-shielded -> name
+BASE = {n: f for n, f in REGISTRY.items() if n not in SHIELDED}
+LEARNED = tuple(facts("learned"))                             # their factories take ``backend=``
+PAPER_CONTROLLERS = tuple(facts("paper.table2"))              # Table II's six
+EXPORTABLE = tuple(facts("exportable"))
+CHECKPOINT_OF = facts("checkpoint")                           # name -> the checkpoint it loads by default
+MODEL_KINDS = facts("network")                                # model kind -> its PolicyModel class
 
 
 class UnknownControllerError(PierflowError, ValueError):
     """A controller name that is not in ``REGISTRY``; the message lists the valid ones."""
 
 
-def register(name: str, factory) -> None:
+def _check(specs: Mapping[str, ControllerSpec]) -> None:
+    """Refuse specs whose cross references do not resolve (a kind, a filtered or an edge profile's name)."""
+    for s in specs.values():
+        for ref, where in ((s.kind, MODEL_KINDS), (s.filters, SPECS), (s.edge_from, SPECS)):
+            if ref is not None and ref not in where and ref not in USER:
+                raise PierflowError(f"controller {s.name!r}: {ref!r} is not a registered name")
+
+
+_check(SPECS)
+
+
+def lookup(name: str) -> ControllerSpec | None:
+    """The spec of a built-in or registered controller (``None`` for a ``module:attr`` or an entry point)."""
+    return SPECS.get(name) or USER.get(name)
+
+
+def register(name, factory=None, **fields) -> ControllerSpec:
     """Make ``load_controller(name, **kwargs)`` call ``factory(**kwargs)`` (a class, a function or a
-    ``"module:attr"`` string), so ``bench``, ``latency`` and the CLI take ``name`` like a built-in."""
-    if not isinstance(name, str) or not name.strip() or "," in name or ":" in name:
-        raise PierflowError(f"register: a controller name is a non-empty word without ',' or ':', got {name!r}")
-    if name in REGISTRY:
-        raise PierflowError(f"register: {name!r} is a built-in controller; choose another name")
-    if not (callable(factory) or (isinstance(factory, str) and ":" in factory)):
-        raise PierflowError(f"register: the factory of {name!r} must be callable or 'module:attr', got {factory!r}")
-    USER[name] = factory
+    ``"module:attr"`` string), so ``bench``, ``latency`` and the CLI take ``name`` like a built-in.
+
+    ``name`` may be a ``ControllerSpec``; keywords are the spec's other facts (``label=``,
+    ``color=``, ``learned=``, ...).  ``filters="other"`` (no factory) registers a row of ``other``
+    behind the safety filter, with ``settings=`` or the filter's defaults.
+    """
+    try:
+        spec = name if isinstance(name, ControllerSpec) else ControllerSpec(name, factory, **fields)
+    except TypeError as exc:
+        raise PierflowError(f"register: {exc}") from None
+    inner = lookup(spec.filters) if spec.filters is not None else None
+    if spec.filters is not None and spec.factory is None:      # a row behind the filter: its policy's label
+        spec = dataclasses.replace(spec, factory=SHIELD_FACTORY,
+                                   label=spec.label or (inner and inner.label and f"{inner.label} + filter"))
+    n, made = spec.name, spec.factory
+    if not isinstance(n, str) or not n.strip() or "," in n or ":" in n:
+        raise PierflowError(f"register: a controller name is a non-empty word without ',' or ':', got {n!r}")
+    if n in REGISTRY:
+        raise PierflowError(f"register: {n!r} is a built-in controller; choose another name")
+    if not (callable(made) or (isinstance(made, str) and ":" in made)):
+        raise PierflowError(f"register: the factory of {n!r} must be callable or 'module:attr', got {made!r}")
+    if spec.filters is not None and not known(spec.filters):
+        raise PierflowError(f"register: {n!r} filters {spec.filters!r}, which is not a controller")
+    USER[n] = spec
+    return spec
 
 
 def _entry_point(name: str) -> str | None:
@@ -78,17 +242,22 @@ def _entry_point(name: str) -> str | None:
 
 def factory(name: str):
     """The factory of a name outside ``REGISTRY`` (registered, ``module:attr`` or an entry point)."""
-    spec = USER.get(name) or (name if ":" in name else _entry_point(name))
+    spec = (USER[name].factory if name in USER else None) or (name if ":" in name else _entry_point(name))
     if spec is None:
         raise UnknownControllerError(f"unknown controller {name!r}; choose from {', '.join([*REGISTRY, *USER])}, "
                                      "a module:Class, or pierflow.register(name, factory)")
     if callable(spec):
         return spec
-    module, _, attr = spec.partition(":")
     try:
-        return getattr(importlib.import_module(module), attr)
+        return _attr(spec)
     except (ImportError, AttributeError) as exc:
         raise PierflowError(f"controller {name!r}: cannot import {spec!r} ({exc})") from None
+
+
+def _attr(path: str):
+    """The object a ``"module:attr"`` path names, imported now (the registry imports no model code itself)."""
+    module, _, attr = path.partition(":")
+    return getattr(importlib.import_module(module), attr)
 
 
 def _external(name: str, kwargs: dict) -> Controller:
@@ -106,7 +275,29 @@ def _external(name: str, kwargs: dict) -> Controller:
 
 def unshielded(name: str) -> str:
     """The controller a ``<name>-shielded`` row filters (``name`` itself otherwise)."""
-    return SHIELDED.get(name, name)
+    spec = lookup(name)
+    return spec.filters if spec is not None and spec.filters else name
+
+
+def filter_settings(name: str) -> dict | None:
+    """The filter settings of the row that runs ``name`` behind the filter (``None``: the filter's defaults)."""
+    row = next((s for s in (*SPECS.values(), *USER.values()) if s.filters == name), None)
+    return None if row is None or row.settings is None else dict(row.settings)
+
+
+def code_modules(name: str, controller: Controller | None = None) -> list[str]:
+    """The modules whose code makes ``name``'s rows: its factory's; for a row behind the safety
+    filter the filter's and then the wrapped controller's, so a change to either changes the row.
+    A registered factory that cannot be imported is one ``PierflowError``."""
+    spec = lookup(name)
+    if spec is not None and spec.filters:
+        return [SHIELD_FACTORY.partition(":")[0], *code_modules(spec.filters)]
+    if name in REGISTRY:
+        return [REGISTRY[name].partition(":")[0]]
+    if controller is not None:
+        inner = getattr(controller, "inner", None) if controller.filters else None
+        return [type(controller).__module__, *([type(inner).__module__] if inner is not None else [])]
+    return [getattr(factory(name), "__module__", "")]
 
 
 def load_controller(name: str, shield=False, **kwargs) -> Controller:
@@ -115,27 +306,23 @@ def load_controller(name: str, shield=False, **kwargs) -> Controller:
     Keyword arguments go to the controller (e.g. ``checkpoint=``, ``M=``, ``k=``).  ``shield``
     (``True``: the controller's own settings, ``shield.settings_for``; or a dict such as
     ``{"margin": 0.05, "alpha": 2.0}``) wraps it in the safety filter (``pierflow.policies.shield``);
-    ``<name>-shielded`` names do so by default.
+    ``<name>-shielded`` names (any spec with ``filters``) do so by default.
     A missing module or weights file is one ``PierflowError`` line that names the controller.
     """
+    spec = lookup(name)
+    if spec is not None and spec.filters:
+        return load_controller(spec.filters, shield=shield or True, **kwargs)
     if name not in REGISTRY:
         ctrl = _external(name, kwargs)
-        if shield:
-            from .policies.shield import wrap
-            ctrl = wrap(ctrl, **(shield if isinstance(shield, dict) else {}))
-        return ctrl
-    if name in SHIELDED:
-        name, shield = SHIELDED[name], shield or True
-    module, attr = REGISTRY[name].split(":")
-    try:
-        ctrl = getattr(importlib.import_module(module), attr)(**kwargs)
-    except ModuleNotFoundError as exc:
-        raise PierflowError(f"controller {name!r} is not available ({exc})") from None
-    except FileNotFoundError as exc:
-        raise PierflowError(f"controller {name!r}: {exc}") from None
-    if shield:
-        from .policies.shield import settings_for, wrap
-        ctrl = wrap(ctrl, **(shield if isinstance(shield, dict) else settings_for(name)))
+    else:
+        try:
+            ctrl = _attr(REGISTRY[name])(**kwargs)
+        except ModuleNotFoundError as exc:
+            raise PierflowError(f"controller {name!r} is not available ({exc})") from None
+        except FileNotFoundError as exc:
+            raise PierflowError(f"controller {name!r}: {exc}") from None
+    if shield:       # the filter's wrap; its defaults are shield.DEFAULTS (= shield.settings_for without a row)
+        ctrl = _attr(SHIELD_FACTORY)(ctrl, **(shield if isinstance(shield, dict) else filter_settings(name) or {}))
     return ctrl
 
 

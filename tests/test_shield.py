@@ -252,16 +252,20 @@ def test_the_int8_batch_study_finds_batches_equal_to_single_calls(capsys):
 
 
 def test_each_shielded_controller_gets_its_own_settings(monkeypatch):
-    """``shield.SETTINGS`` (the broad policies') reach ``load_controller`` and the step hashes; equal
-    settings keep the steps' configuration as it was."""
+    """The registry's filter settings (the broad policies') reach ``load_controller`` and the step hashes;
+    equal settings keep the steps' configuration as it was."""
+    import dataclasses
+
     from pierflow.policies import shield
     from pierflow.reproduce.stages import _shield_config
+    broad, broad_flow = ({"margin": 0.02, "alpha": 1.0}, {"margin": 0.0, "alpha": 1.0})
     assert _shield_config(["pierflow-shielded", "bc-shielded"]) == {"shield": shield.DEFAULTS}
-    assert _shield_config(["bc-broad-shielded"]) == {"shield": shield.BROAD}
-    assert _shield_config(["pierflow-broad-shielded"]) == {"shield": shield.BROAD_FLOW} != {"shield": shield.BROAD}
+    assert _shield_config(["bc-broad-shielded"]) == {"shield": broad}
+    assert _shield_config(["pierflow-broad-shielded"]) == {"shield": broad_flow} != {"shield": broad}
     assert registry.load_controller("pierflow-broad-shielded", backend="torch").margin == 0.0
     other = {"margin": 0.1, "alpha": 4.0}
-    monkeypatch.setitem(shield.SETTINGS, "bc-broad", other)
+    row = registry.SPECS["bc-broad-shielded"]
+    monkeypatch.setitem(registry.SPECS, row.name, dataclasses.replace(row, settings=other))
     ctrl = registry.load_controller("bc-broad-shielded")
     assert (ctrl.margin, ctrl.alpha) == (0.1, 4.0)
     assert (registry.load_controller("bc-shielded").margin, registry.load_controller("bc", shield=True).alpha) == (0.05, 8.0)

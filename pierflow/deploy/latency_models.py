@@ -21,7 +21,7 @@ from statistics import NormalDist
 
 import numpy as np
 
-from ..registry import unshielded
+from ..registry import facts, lookup, unshielded
 from .errors import DeployError
 
 
@@ -106,26 +106,28 @@ class ShiftedLogNormal(LatencyModel):
                 "p50_ms": round(self.quantile(0.5), 3), "p99_ms": round(self.quantile(0.99), 3)}
 
 
+def _extrapolated() -> dict:
+    """``{controller: (base, factor)}`` for the controllers the paper did not run on the robot: the
+    profile of ``ControllerSpec.edge_from`` (followed to a controller with a Table III row), scaled
+    by the two controllers' Table II mean latencies where the paper times both (the edge/desktop
+    ratio of one network family: PIER-Flow 5.34 / 1.29 for the one-pass networks, DDIM 692.9 / 84.73
+    for the diffusion networks), else 1 (the same network)."""
+    out = {}
+    for name, base in facts("edge_from").items():
+        factor, here = 1.0, name
+        while base is not None:
+            a, b = lookup(here).paper.table2, lookup(base).paper.table2
+            factor *= a[4] / b[4] if a and b else 1.0
+            here, base = base, lookup(base).edge_from
+        out[name] = (here, factor)
+    return out
+
+
 # Table III of the paper (mean, max latency in ms on the Jetson Orin Nano, per scenario)
-EDGE_TABLE = {
-    "pierflow": {"single-static": (5.32, 6.65), "multi-static": (5.33, 6.01),
-                 "single-dynamic": (5.35, 6.46), "multi-dynamic": (5.36, 6.53)},
-    "mpc": {"single-static": (69.22, 108.78), "multi-static": (80.98, 194.10),
-            "single-dynamic": (74.45, 162.03), "multi-dynamic": (85.10, 454.53)},
-    "cbf": {"single-static": (3.27, 3.75), "multi-static": (3.36, 3.82),
-            "single-dynamic": (3.27, 3.94), "multi-dynamic": (3.39, 4.20)},
-    "ddim": {"single-static": (692.10, 863.00), "multi-static": (691.51, 784.20),
-             "single-dynamic": (693.00, 841.50), "multi-dynamic": (694.94, 846.50)},
-}
-# The floor of each distribution as a fraction of its mean (our choice; Table III gives no
-# minimum): fixed-work network passes and the QP vary little, the NLP's iteration count a lot.
-SHIFT_FRAC = {"pierflow": 0.8, "cbf": 0.8, "ddim": 0.9, "mpc": 0.5}
-# Controllers the paper did not run on the robot: their Table II (RTX 3090) mean scaled by the
-# edge/desktop ratio of the same network family (PIER-Flow 5.34 / 1.29 for the one-pass
-# networks, DDIM 692.9 / 84.73 for the diffusion networks), tail as PIER-Flow's / DDIM's.
-EXTRAPOLATED = {"pierflow-action-only": ("pierflow", 1.0), "pierflow-fp32": ("pierflow", 1.0), "bc": ("pierflow", 0.54 / 1.29),
-                "ddpm": ("ddim", 1077.24 / 84.73),
-                "pierflow-broad": ("pierflow", 1.0), "bc-broad": ("pierflow", 0.54 / 1.29)}   # the same networks
+EDGE_TABLE = {n: dict(rows) for n, rows in facts("paper.table3").items()}
+# The floor of each distribution as a fraction of its mean (``ControllerSpec.edge_floor``)
+SHIFT_FRAC = facts("edge_floor")
+EXTRAPOLATED = _extrapolated()
 
 
 def edge_model(controller: str, scenario_name: str | None = None) -> ShiftedLogNormal:

@@ -48,7 +48,7 @@ from ..env.scenarios import suite
 from ..env.sim import OUTCOMES, run_batch, run_episode
 from ..errors import PierflowError
 from ..io import atomic_write_json, read_json
-from ..registry import REGISTRY, factory, load_controller, parse_names
+from ..registry import REGISTRY, code_modules, load_controller, parse_names
 from ..threads import set_threads
 from . import latency as lat
 from .stats import machine_info, summarize_ms, wilson
@@ -142,18 +142,15 @@ def scenario_from_id(sid: str):
 
 
 def code_digest(name: str, controller: Controller | None = None) -> str | None:
-    """SHA-256 (12 hex) of the module implementing controller ``name``: which code made a result."""
-    if name in REGISTRY or controller is not None:
-        module = REGISTRY[name].split(":")[0] if name in REGISTRY else type(controller).__module__
-    else:                                   # a registered name, a module:Class or an entry point
-        try:
-            module = getattr(factory(name), "__module__", "")
-        except PierflowError:
-            return None
+    """SHA-256 (12 hex) of the modules implementing controller ``name``: which code made a result.
+    One module's is the hash of its file; a row behind the safety filter hashes the filter's file
+    and then the wrapped policy's (``registry.code_modules``)."""
     try:
-        spec = importlib.util.find_spec(module)
-        return hashlib.sha256(Path(spec.origin).read_bytes()).hexdigest()[:12]
-    except (ImportError, AttributeError, OSError, ValueError):
+        h = hashlib.sha256()
+        for module in code_modules(name, controller):
+            h.update(Path(importlib.util.find_spec(module).origin).read_bytes())
+        return h.hexdigest()[:12]
+    except (PierflowError, ImportError, AttributeError, OSError, ValueError):
         return None
 
 

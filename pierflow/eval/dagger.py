@@ -25,13 +25,16 @@ import numpy as np
 
 from ..env.controller import Controller, Plan
 from ..errors import PierflowError
+from ..registry import SPECS
 
 
 class DaggerError(PierflowError, ValueError):
     """A driver checkpoint that cannot drive."""
 
 
-DRIVERS = {"pierflow": ("pierflow", "pierflow-broad"), "bc": ("bc", "bc-broad")}   # what each kind drives as
+DRIVER_KINDS = ("pierflow", "bc")   # the model kinds that can drive a collection
+# what a checkpoint of each kind drives as: the controllers of that kind that load a checkpoint of their own name
+DRIVERS = {k: tuple(n for n, s in SPECS.items() if s.kind == k and s.checkpoint == n) for k in DRIVER_KINDS}
 
 
 class Relabel(Controller):
@@ -90,7 +93,7 @@ def load_driver(checkpoint, controller: str | None = None) -> Controller:
     ``controller`` (a registry name of its kind, such as ``pierflow-broad`` with the broad selector)."""
     from ..registry import load_controller
     kind = driver_meta(checkpoint)["kind"]
-    if kind not in ("pierflow", "bc"):
+    if kind not in DRIVER_KINDS:
         raise DaggerError(f"--driver {checkpoint}: a {kind} checkpoint cannot drive; give a PIER-Flow or BC checkpoint")
     name = controller or kind
     if name not in DRIVERS.get(kind, ()):

@@ -41,9 +41,8 @@ from ..config import M as M_DEFAULT
 from ..errors import PierflowError
 from ..expert.dataset import SAMPLE
 from ..io import atomic_path, atomic_write_json, file_sha256
-from ..registry import REGISTRY, UnknownControllerError, load_controller
+from ..registry import EXPORTABLE, REGISTRY, UnknownControllerError, load_controller
 
-EXPORTABLE = ("pierflow", "pierflow-fp32", "pierflow-action-only", "pierflow-broad")
 FILES = {"fp32": "decision_fp32.onnx", "int8": "decision_int8.onnx"}
 CONTRACT = "contract.json"
 CONTRACT_VERSION = 1

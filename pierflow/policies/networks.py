@@ -27,16 +27,9 @@ from torch import nn
 from ..config import CHUNK_DIM, FOURIER_DIM, HIDDEN, N_HIDDEN_LAYERS, OBS_DIM
 from ..errors import PierflowError
 from ..io import atomic_path, atomic_write_json, file_sha256, read_json
+from ..registry import MODEL_KINDS  # model kind -> class implementing PolicyModel (see below)
 
 CHECKPOINT_VERSION = 1
-
-# model kind -> class implementing PolicyModel (see below)
-MODEL_KINDS = {
-    "pierflow": "pierflow.policies.flow:FlowPolicy",
-    "pierflow-action-only": "pierflow.policies.flow:FlowPolicy",
-    "bc": "pierflow.policies.bc:BCPolicy",
-    "ddpm": "pierflow.policies.diffusion:DiffusionPolicy",
-}
 
 
 class CheckpointError(PierflowError):

@@ -46,16 +46,16 @@ from ..config import E as E_DEFAULT
 from ..config import M as M_DEFAULT
 from ..env.controller import Controller, Plan, View
 from ..env.observation import GOAL, body_obstacles
+from ..registry import CHECKPOINT_OF, lookup
 from . import ort_backend
-from .flow import FlowPolicy, latent_bank
+from .flow import FLOW_KINDS, FlowPolicy, latent_bank
 from .networks import CheckpointError, checkpoint_paths, load_checkpoint
 from .selector import PERCEIVE, TIES, choose, feasibility_cost, feasibility_cost_single
 
 BACKENDS = ort_backend.BACKENDS                 # the names every learned controller takes
 DEFAULT_BACKEND = ort_backend.DEFAULT_BACKEND   # what "auto" picks when onnxruntime is installed
-CHECKPOINTS = {"pierflow": CHECKPOINT_DIR / "pierflow",
-               "pierflow-action-only": CHECKPOINT_DIR / "pierflow-action-only",
-               "pierflow-broad": CHECKPOINT_DIR / "pierflow-broad"}
+# the reference checkpoint of each flow controller that loads one under its own name (``registry.CHECKPOINT_OF``)
+CHECKPOINTS = {n: CHECKPOINT_DIR / c for n, c in CHECKPOINT_OF.items() if c == n and lookup(n).kind in FLOW_KINDS}
 
 
 class PierFlowController(Controller):

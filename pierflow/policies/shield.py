@@ -40,19 +40,13 @@ from .cbf import CBFController, barrier_rows, closing_rate
 
 # chosen on the val family by the rule in data/README.md ("The safety filter's settings")
 DEFAULTS = {"margin": 0.05, "alpha": 8.0}
-# the broad family's policies: chosen on broad-val 500..2499 by the same rule (the record of trials, "The
-# safety filter's settings for the broad policies"); no setting was admissible, this one has no collision
-BROAD = {"margin": 0.02, "alpha": 1.0}
-# pierflow-broad with its own selector (24 candidates, bank std 2, ...): chosen again on broad-val
-# 17000..18999 by the same rule ("The safety filter's settings for the shipped broad selector")
-BROAD_FLOW = {"margin": 0.0, "alpha": 1.0}
-SETTINGS = {"pierflow-broad": BROAD_FLOW, "bc-broad": BROAD, "pierflow-broad-fallback": BROAD_FLOW,
-            "pierflow-broad-simplex": BROAD_FLOW}
 
 
 def settings_for(name: str) -> dict:
-    """The filter settings of the controller ``name`` (unshielded): ``SETTINGS``, else ``DEFAULTS``."""
-    return dict(SETTINGS.get(name, DEFAULTS))
+    """The filter settings of the controller ``name`` (unshielded): its shielded row's in the registry
+    (``ControllerSpec.settings``), else ``DEFAULTS``."""
+    from ..registry import filter_settings
+    return filter_settings(name) or dict(DEFAULTS)
 
 
 class Shield(Controller):

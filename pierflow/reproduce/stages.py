@@ -11,16 +11,12 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..eval.bench import EVALUATION_VERSION
-from ..registry import LEARNED, SHIELDED, unshielded
+from ..registry import CHECKPOINT_OF, LEARNED, PAPER_CONTROLLERS, SHIELDED, unshielded
 from ..viz.outputs import write_ablations, write_benchmark, write_deploy_table
 from .steps import Step, run_step
 
-# which trained model each learned controller drives
-_MODEL_OF = {"pierflow": "pierflow", "pierflow-fp32": "pierflow", "pierflow-action-only": "pierflow-action-only",
-             "bc": "bc", "ddpm": "ddpm", "ddim": "ddpm", "pierflow-broad": "pierflow-broad", "bc-broad": "bc-broad",
-             "pierflow-broad-fallback": "pierflow-broad", "pierflow-broad-simplex": "pierflow-broad"}
-CHECKPOINT_OF = {**_MODEL_OF, **{s: _MODEL_OF[n] for s, n in SHIELDED.items()}}
-TORCH_LATENCY = ("bc", "ddpm", "ddim", "pierflow")   # the float32-torch latency run (the int8 one has all)
+# which trained model each learned controller drives: registry.CHECKPOINT_OF (a shielded row: its policy's)
+TORCH_LATENCY = tuple(n for n in PAPER_CONTROLLERS if n in LEARNED)   # the float32-torch latency run (the int8 one has all)
 ROW_PARTS = 8       # a Table II row that may run in parts does, each saved (an MPC row takes ~50 min)
 
 

@@ -9,13 +9,12 @@ import numpy as np
 from ..config import V_MAX
 from ..env.kinematics import rollout
 from .env import _ax, draw_chunk, draw_goal, draw_obstacles, draw_robot, draw_trajectory
-
-COLORS = {"mpc": "tab:gray", "cbf": "tab:orange", "bc": "tab:brown", "ddpm": "tab:olive",
-          "ddim": "tab:cyan", "pierflow": "tab:blue", "goal": "tab:pink"}
+from .eval import color
 
 
 def _color(name, i=0):
-    return COLORS.get(name, f"C{i % 10}")
+    """The controller's colour of every figure (``ControllerSpec.color``), else matplotlib's i-th."""
+    return color(name, f"C{i % 10}")
 
 
 def draw_world(view, ax=None, extent=(-1.0, 4.0, -1.0, 4.0), title=None):

@@ -14,14 +14,14 @@ import numpy as np
 
 from ..config import DT
 from .env import OBST_COLOR, _ax, draw_goal, draw_obstacles, draw_robot
+from .eval import color
 
-CONTROLLER_COLORS = {"pierflow": "tab:blue", "mpc": "tab:orange", "cbf": "tab:green", "ddim": "tab:purple",
-                     "ddpm": "tab:brown", "bc": "tab:gray", "goal": "tab:olive", "pierflow-action-only": "tab:cyan"}
 OUTCOME_MARKER = {"success": "*", "collision": "X", "timeout": "s"}
 
 
 def _color(name):
-    return CONTROLLER_COLORS.get(name, "k")
+    """The controller's colour of every figure (``ControllerSpec.color``), else black."""
+    return color(name, "k")
 
 
 def plot_timing(result, t0: float = 0.0, t1: float = 1.5, ax=None, title=None):

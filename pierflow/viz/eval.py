@@ -3,41 +3,33 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..registry import unshielded
+from ..registry import facts, lookup, unshielded
 
 # the paper's Table II (success, collision, timeout in %, clearance m, mean / P95 latency ms)
-PAPER_TABLE2 = {
-    "mpc": (97.45, 0.00, 2.55, 0.206, 48.01, 52.24),
-    "cbf": (87.15, 0.00, 12.85, 0.309, 0.18, 0.18),
-    "bc": (98.20, 0.30, 1.50, 0.202, 0.54, 0.55),
-    "ddpm": (97.80, 1.35, 0.85, 0.189, 1077.24, 1081.10),
-    "ddim": (97.85, 1.40, 0.75, 0.189, 84.73, 85.41),
-    "pierflow": (98.85, 0.00, 1.15, 0.201, 1.29, 1.40),
-}
+PAPER_TABLE2 = facts("paper.table2")
 # the paper's step ablation (commented-out table of Sec. V-C: k, success %, collision %, latency ms)
 PAPER_STEPS = {1: (98.60, 0.00, 0.91), 5: (98.15, 0.25, 3.29), 10: (97.85, 0.30, 6.09),
                15: (97.50, 0.40, 9.50), 20: (97.45, 0.45, 12.98)}
 # the paper's Table IV (success, collision, timeout %)
-PAPER_TABLE4 = {"pierflow-action-only": (98.10, 0.10, 1.80), "pierflow": (98.85, 0.00, 1.15)}
-
-LABELS = {"mpc": "MPC", "cbf": "CBF", "bc": "BC-MLP", "ddpm": "DDPM", "ddim": "DDIM",
-          "pierflow": "PIER-Flow", "pierflow-action-only": "Action-only RF", "goal": "Go-to-goal",
-          "mpc-single-start": "MPC (single start)", "cbf-half-margin": "CBF (margin d_safe/2)",
-          "pierflow-fp32": "PIER-Flow (float32)", "pierflow-shielded": "PIER-Flow + filter",
-          "bc-shielded": "BC-MLP + filter", "ddim-shielded": "DDIM + filter", "ddpm-shielded": "DDPM + filter",
-          "pierflow-broad": "PIER-Flow (broad)", "bc-broad": "BC-MLP (broad)",
-          "pierflow-broad-shielded": "PIER-Flow (broad) + filter", "bc-broad-shielded": "BC-MLP (broad) + filter"}
+PAPER_TABLE4 = facts("paper.table4")
+LABELS = facts("label")
+COLORS = facts("color")
+# the row order of the tables and figures
 ORDER = ["mpc", "mpc-single-start", "cbf", "cbf-half-margin", "bc", "ddpm", "ddim", "pierflow",
          "bc-shielded", "ddpm-shielded", "ddim-shielded", "pierflow-shielded",
          "bc-broad", "pierflow-broad", "bc-broad-shielded", "pierflow-broad-shielded"]
-COLORS = {"mpc": "tab:gray", "cbf": "tab:orange", "bc": "tab:purple", "ddpm": "tab:brown",
-          "ddim": "tab:pink", "pierflow": "tab:blue", "pierflow-action-only": "tab:cyan",
-          "goal": "tab:olive", "mpc-single-start": "0.55", "cbf-half-margin": "tab:red",
-          "pierflow-fp32": "tab:green", "pierflow-broad": "navy", "bc-broad": "indigo"}
 
 
 def label(name: str) -> str:
-    return LABELS.get(name, name)
+    """The controller's label (``ControllerSpec.label``, registered controllers' too), else its name."""
+    spec = lookup(name)
+    return spec.label if spec is not None and spec.label else name
+
+
+def color(name: str, default=None):
+    """The controller's colour in every figure (``ControllerSpec.color``), else ``default``."""
+    spec = lookup(name)
+    return spec.color if spec is not None and spec.color else default
 
 
 def ordered(names):
@@ -116,7 +108,7 @@ def plot_success_vs_latency(doc, ax=None, paper: bool = True):
         x, y = lm["mean"], 100 * c["success_rate"]
         lo, hi = (100 * v for v in c.get("success_ci95", (c["success_rate"],) * 2))
         xerr = [[max(x - lm["p50"], 0.0) if lm["p50"] <= x else 0.0], [max(lm["p95"] - x, 0.0)]]
-        col = COLORS.get(unshielded(name), "k")
+        col = color(unshielded(name), "k")
         shielded = name != unshielded(name)          # a row behind the safety filter: its controller's colour, a square
         ax.errorbar([x], [y], yerr=[[y - lo], [hi - y]], xerr=xerr, fmt="s" if shielded else "o", color=col,
                     ms=7 if shielded else 8, mfc="white" if shielded else col, capsize=3, label=label(name))
@@ -331,10 +323,11 @@ def figure_calibration(cal):
     grid = cal["grid"]
     x = [r["max_time_s"] for r in grid]
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 3.8))
-    for name, color in (("mpc", COLORS["mpc"]), ("cbf", COLORS["cbf"])):
+    for name in cal["paper"]:           # the calibrated controllers (MPC, CBF)
+        col = color(name)
         for key, style in (("success", "-"), ("timeout", "--")):
-            ax.plot(x, [r[f"{name}_{key}"] for r in grid], style, color=color, label=f"{label(name)} {key}")
-            ax.axhline(cal["paper"][name][key], color=color, lw=0.8, ls=":")
+            ax.plot(x, [r[f"{name}_{key}"] for r in grid], style, color=col, label=f"{label(name)} {key}")
+            ax.axhline(cal["paper"][name][key], color=col, lw=0.8, ls=":")
     chosen = cal["chosen_max_time_s"]
     for a in (ax, ax2):
         a.axvline(chosen, color="k", lw=1)
