@@ -27,7 +27,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 ROLLOUTS = 4
 KW = dict(chunk=1, progress=False, perturb_prob=0.05)
-BENCH = dict(controllers=("mpc",), episodes=4, seed=70)
+BENCH = dict(controllers=("mpc", "pierflow"), episodes=6, seed=70)
 MARK = "PIERFLOW_CLUSTER_TEST"
 
 
@@ -59,11 +59,12 @@ def _workers(mark: str, title: str) -> list[int]:
 
 
 class Killer(threading.Thread):
-    """Kills the first worker seen running ``title`` (SIGKILL), once, after ``delay_s`` in its task."""
+    """Kills the first worker seen running ``title`` (SIGKILL), once, as soon as it is seen: started
+    before the run, it sees a task within 20 ms of its start, long before the chunk is done."""
 
-    def __init__(self, mark: str, title: str, delay_s: float = 0.5):
+    def __init__(self, mark: str, title: str):
         super().__init__(daemon=True)
-        self.mark, self.title, self.delay_s = mark, title, delay_s
+        self.mark, self.title = mark, title
         self.killed: int | None = None
         self.done = threading.Event()
 
@@ -71,11 +72,9 @@ class Killer(threading.Thread):
         while not self.done.is_set() and self.killed is None:
             pids = _workers(self.mark, self.title)
             if pids:
-                time.sleep(self.delay_s)
-                if pids[0] in _workers(self.mark, self.title):
-                    os.kill(pids[0], signal.SIGKILL)
-                    self.killed = pids[0]
-            time.sleep(0.05)
+                os.kill(pids[0], signal.SIGKILL)
+                self.killed = pids[0]
+            time.sleep(0.02)
 
 
 def _interrupted_collection(address: str, out: Path, mark: str) -> dict:
@@ -128,9 +127,19 @@ def drive(outdir: Path) -> None:
     (outdir / "report.json").write_text(json.dumps(report, default=str))
 
 
-def _bench(address: str, out: Path) -> str | None:
-    """A small benchmark through the cluster (once the runner has a Ray strategy)."""
-    return None
+def _bench_doc(mode="auto") -> dict:
+    from pierflow.eval import bench
+    scen, source = bench.evaluation_suite(BENCH["episodes"], BENCH["seed"])
+    return bench.run(list(BENCH["controllers"]), scen, source, workers=2, latency_queries=0, progress=False,
+                     log=None, mode=mode)
+
+
+def _bench(address: str, out: Path) -> str:
+    """A small benchmark through the cluster: the MPC episode by episode, PIER-Flow in lockstep groups."""
+    from pierflow.eval import bench, ray_tasks
+    with ray_tasks.strategy(address) as mode:
+        bench.write_outputs(bench.check_results(_bench_doc(mode)), out, log=lambda line: None)
+    return str(out)
 
 
 # ----------------------------------------------------------------------------------------
@@ -175,6 +184,17 @@ def test_collection_on_the_cluster_is_the_pools(cluster_run, pool_dataset):
     assert {k: v for k, v in ray_ds.meta.items() if k not in how} == \
            {k: v for k, v in pool_dataset.meta.items() if k not in how}
     assert ray_ds.meta["executor"]["kind"] == "ray" and pool_dataset.meta["executor"]["kind"] == "processes"
+
+
+def test_benchmark_on_the_cluster_repeats_the_pools_episodes(cluster_run):
+    outdir, report = cluster_run
+    ray_doc = json.loads(Path(report["bench"]).read_text())
+    pool_doc = _bench_doc()
+    assert ray_doc["episodes"] == pool_doc["episodes"]      # every field of every row, in the cases' order
+    for name in BENCH["controllers"]:
+        c = ray_doc["controllers"][name]
+        assert c["mode"] == "ray" and c["workers"] == 2 and c["cluster"]["nodes"] == 2
+        assert pool_doc["controllers"][name]["mode"] in ("parallel", "lockstep")
 
 
 def test_ctrl_c_cancels_and_leaves_whole_parts(cluster_run):

@@ -24,6 +24,7 @@ import hashlib
 import importlib.util
 from pathlib import Path
 
+from .. import cluster
 from ..config import DATA_DIR, quick_or
 from ..env import protocol as protocols
 from ..env.controller import Controller
@@ -33,7 +34,7 @@ from ..io import atomic_write_json
 from ..registry import code_modules, parse_names
 from ..threads import set_threads, using
 from . import latency as lat
-from . import runner
+from . import ray_tasks, runner
 from .cases import FAMILY_CHOICES, evaluation_suite, file_suite, ids_digest, scenario_from_id  # noqa: F401
 from .results import (  # noqa: F401
     RESULTS_VERSION,
@@ -165,6 +166,7 @@ def add_cli(sub) -> None:
                         "broad (= broad-eval) / broad-val: the wider family's (pierflow.env.scenarios)")
     p.add_argument("--shard", help="run only part i of n of the scenarios (i/n); join with bench-merge")
     p.add_argument("--workers", type=int, default=2, help="processes for MPC / CBF episodes")
+    cluster.add_argument(p, "every controller's episodes in groups (the same rows as --workers)")
     p.add_argument("--batch-size", type=int, default=None, help="lockstep batch (default: all episodes)")
     p.add_argument("--latency-queries", type=int, default=None,
                    help="single-query decisions timed per controller (default 200; 0 skips)")
@@ -207,9 +209,10 @@ def _cli(args) -> int:
     kwargs = lat.with_backend(lat.parse_checkpoints(args.checkpoint, names), names, args.backend)
     for name, opts in parse_options(args.option, names).items():
         kwargs.setdefault(name, {}).update(opts)
-    doc = run(names, scen, source, workers=args.workers, latency_queries=args.latency_queries,
-              controller_kwargs=kwargs, batch_size=args.batch_size, threads=args.threads or None,
-              progress=not args.no_progress, protocol=args.protocol)
+    with ray_tasks.strategy(args.ray, args.batch_size) as mode:
+        doc = run(names, scen, source, workers=args.workers, latency_queries=args.latency_queries,
+                  controller_kwargs=kwargs, batch_size=args.batch_size, threads=args.threads or None,
+                  progress=not args.no_progress, protocol=args.protocol, mode=mode)
     write_outputs(check_results(doc), args.out)      # --md, --figure: pierflow.viz.outputs.after_command
     return 0
 

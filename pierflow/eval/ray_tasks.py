@@ -12,6 +12,7 @@ progress are ``pierflow.cluster``'s.
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
 
 from . import runner
 
@@ -55,3 +56,15 @@ class RayTasks(runner.Strategy):
     def info(self, scenarios) -> dict:
         return {"mode": self.mode, "workers": self.cluster.slots, "group_size": self._size,
                 "cluster": self.cluster.describe()}
+
+
+@contextmanager
+def strategy(address: str | None, batch_size: int | None = None, default="auto"):
+    """``with strategy(args.ray) as mode: bench.run(..., mode=mode)``: ``RayTasks`` on the cluster at
+    ``address`` (``"local"``: this machine), or ``default`` when ``address`` is ``None``."""
+    if address is None:
+        yield default
+        return
+    from ..cluster import Cluster
+    with Cluster(address) as cluster:
+        yield RayTasks(cluster, batch_size=batch_size)

@@ -46,7 +46,8 @@ def spread(obs, M: int = 8, steps=(1, 10), checkpoint=None) -> dict:
     return out
 
 
-def variants(episodes: int, seed: int, family: str = "val", rows=VARIANTS, protocol="paper", log=print) -> list:
+def variants(episodes: int, seed: int, family: str = "val", rows=VARIANTS, protocol="paper", log=print,
+             mode="auto") -> list:
     """Each row of ``rows`` on the same cases (lockstep where exact); its counts and filter activity."""
     from ...env import protocol as protocols
     from .. import bench
@@ -55,7 +56,7 @@ def variants(episodes: int, seed: int, family: str = "val", rows=VARIANTS, proto
     scen = proto.apply(scen)
     out = []
     for label, name, kw in rows:
-        eps, info = bench.evaluate(name, scen, controller_kwargs=kw, progress=False, protocol=proto)
+        eps, info = bench.evaluate(name, scen, controller_kwargs=kw, progress=False, protocol=proto, mode=mode)
         s = bench.summarize(eps)
         out.append({"label": label, "controller": name, **kw, **{o: s[o] for o in ("success", "collision", "timeout")},
                     "changed_share": (s.get("filter") or {}).get("changed_share")})
@@ -80,10 +81,14 @@ def main(argv=()) -> int:
     p.add_argument("--family", default="val", help="the val family of the cases: val (default) or broad-val")
     p.add_argument("--broad", action="store_true", help="the policies trained on the broad family")
     p.add_argument("--out", help="also write the markdown table here")
+    from ...cluster import add_argument as add_ray
+    add_ray(p, "every variant's episodes")
     args = p.parse_args(list(argv))
     if args.family not in ("val", "broad-val"):
         p.error(f"--family {args.family!r}: the study reads val cases only; use val or broad-val")
-    rows = variants(args.episodes, args.seed, args.family, broad_rows() if args.broad else VARIANTS)
+    from ..ray_tasks import strategy
+    with strategy(args.ray) as mode:
+        rows = variants(args.episodes, args.seed, args.family, broad_rows() if args.broad else VARIANTS, mode=mode)
     text = markdown(rows)
     print(text)
     if args.out:

@@ -61,19 +61,21 @@ def choose(plain: dict, rows: list[dict], rule: str = "least-change") -> dict:
     return dict(_setting(best), admissible=True)
 
 
-def _summary(name, scenarios, kwargs, protocol) -> dict:
-    rows, info = bench.evaluate(name, scenarios, controller_kwargs=kwargs, progress=False, protocol=protocol)
+def _summary(name, scenarios, kwargs, protocol, mode="auto") -> dict:
+    rows, info = bench.evaluate(name, scenarios, controller_kwargs=kwargs, progress=False, protocol=protocol,
+                                mode=mode)
     s = dict(bench.summarize(rows), **info)
     return {k: s[k] for k in KEEP if k in s}
 
 
 def run(controller="pierflow", episodes=4000, seed=500, family="val", checkpoint=None, margins=MARGINS,
         alphas=ALPHAS, out=None, protocol=None, log=print, kappas=(0.0,), rule="least-change",
-        plain=None, options=None) -> dict:
+        plain=None, options=None, mode="auto") -> dict:
     """Sweep the grid on ``episodes`` cases of ``family`` from ``seed``; returns (and saves) the table.
 
     ``plain`` names the unfiltered controller the rule compares with (default ``controller``
-    itself); ``options`` are keyword arguments of ``controller`` (e.g. a guard's ``screen_margin``)."""
+    itself); ``options`` are keyword arguments of ``controller`` (e.g. a guard's ``screen_margin``);
+    ``mode`` runs every setting's episodes (``runner.pick``; ``--ray``: ``ray_tasks.RayTasks``)."""
     from ...env import protocol as protocols
     proto = protocols.get(protocol)
     scen, source = bench.evaluation_suite(episodes, seed, family)
@@ -92,7 +94,7 @@ def run(controller="pierflow", episodes=4000, seed=500, family="val", checkpoint
         except bench.BenchError:
             pass
     if "plain" not in doc:
-        doc["plain"] = _summary(plain or controller, scen, ckpt if plain else base, proto)
+        doc["plain"] = _summary(plain or controller, scen, ckpt if plain else base, proto, mode)
         _save(doc, out)
     p = doc["plain"]
     log(f"{plain or controller}: {p['success']} success, {p['collision']} collision, {p['timeout']} timeout")
@@ -101,7 +103,7 @@ def run(controller="pierflow", episodes=4000, seed=500, family="val", checkpoint
         if (m, a, k) in done:
             continue
         setting = {"margin": m, "alpha": a, **({"kappa": k} if k else {})}
-        row = {**setting, **_summary(f"{controller}-shielded", scen, dict(base, shield=setting), proto)}
+        row = {**setting, **_summary(f"{controller}-shielded", scen, dict(base, shield=setting), proto, mode)}
         doc["settings"].append(row)
         _save(doc, out)
         f = row["filter"]
@@ -161,6 +163,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a keyword of the controller, a number (e.g. screen_margin=0.05 of a guard)")
     p.add_argument("--out", required=True, help="results JSON (resumed when it holds the same cases)")
     p.add_argument("--md", help="also write the markdown table here")
+    from ...cluster import add_argument as add_ray
+    add_ray(p, "every setting's episodes")
 
 
 def main(argv=()) -> int:
@@ -172,8 +176,10 @@ def main(argv=()) -> int:
         options = {k: float(v) for k, _, v in (o.partition("=") for o in args.option)}
     except ValueError as exc:
         raise PierflowError(f"study shield-settings: --margins, --alphas, --kappas and --option take numbers ({exc})") from None
-    doc = run(args.controller, args.episodes, args.seed, args.family, args.checkpoint, floats[0], floats[1],
-              args.out, kappas=floats[2], rule=args.rule, plain=args.plain, options=options)
+    from ..ray_tasks import strategy
+    with strategy(args.ray) as mode:
+        doc = run(args.controller, args.episodes, args.seed, args.family, args.checkpoint, floats[0], floats[1],
+                  args.out, kappas=floats[2], rule=args.rule, plain=args.plain, options=options, mode=mode)
     if args.md:
         from ...io import atomic_write_text
         atomic_write_text(args.md, markdown(doc))
