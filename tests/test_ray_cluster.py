@@ -205,5 +205,65 @@ def test_ctrl_c_cancels_and_leaves_whole_parts(cluster_run):
     assert c["still_running"] == 0                          # the cancelled tasks' workers were stopped
 
 
+# ----------------------------------------------------------------------------------------
+# the ray-speedup study's arithmetic (no cluster)
+# ----------------------------------------------------------------------------------------
+RUNS = {"collect": {"pool": [10.0, 12.0, 11.0], "ray": [9.0, 30.0, 8.0]},
+        "bench": {"pool": [4.0, 4.0, 5.0], "ray": [5.0, 4.5, 6.0]}, "attempts": 22}
+
+
+def test_speedup_is_the_ratio_of_medians():
+    from pierflow.eval.studies import ray_speedup
+    s = ray_speedup.summary(RUNS, rollouts=20, episodes=40, workers=2)
+    assert s["median_s"]["collect"] == {"pool": 11.0, "ray": 9.0}          # the slow repeat does not count
+    assert s["speedup"] == {"collect": round(11 / 9, 3), "bench": round(4 / 5, 3)}
+    assert s["cpu_s_per_rollout"] == 0.9 and s["cpu_s_per_episode"] == 0.25 and s["attempts_per_rollout"] == 1.1
+
+
+def test_projection_spreads_the_cpu_seconds_and_stops_at_one_task():
+    from pierflow.eval.studies import ray_speedup
+    from pierflow.expert.collect import CHUNK
+    doc = dict(ray_speedup.summary(RUNS, 20, 40, 2), ray_start_s=5.0)
+    p = ray_speedup.project(doc, cpus_per_node=10, nodes=(1, 10, 1000), rollouts=(1000,), episodes=(100,))
+    row = p["collect_s"][0]
+    assert row["1"] == 5.0 + 1000 * 0.9 / 10 and row["10"] == 5.0 + 1000 * 0.9 / 100
+    assert row["1000"] == round(5.0 + 0.9 / 1.1 * CHUNK, 1)                 # one chunk: no faster
+    assert row["useful_cpus"] == 1000 * 1.1 / CHUNK
+    assert p["bench_mpc_s"][0]["1000"] == round(5.0 + 0.25, 1)               # one episode
+
+
+def test_the_page_figure_draws(tmp_path):
+    from pierflow.eval.studies import ray_speedup
+    from pierflow.viz import cluster
+    doc = dict(ray_speedup.summary(RUNS, 20, 40, 2), ray_start_s=5.0, runs=RUNS, rollouts=20, episodes=40,
+               repeats=3, workers=2)
+    doc["projection"] = ray_speedup.project(doc, 16)
+    (tmp_path / "s.json").write_text(json.dumps(doc))
+    assert cluster.main([str(tmp_path / "s.json"), str(tmp_path / "s.png")]) == 0
+    assert (tmp_path / "s.png").stat().st_size > 10_000
+
+
+def test_bad_counts_are_one_line(capsys):
+    from pierflow.cli import main
+    assert main(["study", "ray-speedup", "--repeats", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "at least 1" in err[0]
+
+
+def test_the_page_quotes_the_shipped_measurement():
+    """book/cluster.md's measured table is the one ``study ray-speedup`` wrote, with its command beside it."""
+    doc = json.loads((ROOT / "data" / "results" / "ray_speedup.json").read_text())
+    page = (ROOT / "book" / "cluster.md").read_text()
+    assert doc["same_outputs"] and doc["command"] in page
+    m, s = doc["median_s"], doc["speedup"]
+    assert (f"| collect {doc['rollouts']} rollouts | {m['collect']['pool']:.1f} | {m['collect']['ray']:.1f} | "
+            f"{s['collect']:.2f} |") in page
+    assert (f"| bench {doc['episodes']} MPC episodes | {m['bench']['pool']:.1f} | {m['bench']['ray']:.1f} | "
+            f"{s['bench']:.2f} |") in page
+    row = doc["projection"]["collect_s"][0]
+    assert f"| collect {row['rollouts']} rollouts | " + " | ".join(
+        f"{row[str(n)]:.0f} s" for n in doc["projection"]["nodes"]) + " |" in page
+
+
 if __name__ == "__main__":
     drive(Path(sys.argv[1]))

@@ -27,6 +27,7 @@ training them again.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import shlex
 import time
@@ -100,10 +101,11 @@ def _bench_shipped(root, cfg, log) -> dict:
                     f"--seed {cfg['eval_seed']} --protocol {cfg['protocol']} --out {step.dir}/benchmark.json")
 
     def work(step):
-        from ..eval import bench
+        from ..eval import bench, ray_tasks
         scen, source = bench.evaluation_suite(cfg["episodes"], cfg["eval_seed"])
-        doc = bench.run(names, scen, source, workers=cfg["workers"], latency_queries=cfg["latency_queries"],
-                        log=log, protocol=cfg["protocol"])
+        with ray_tasks.strategy(cfg.get("ray")) as mode:
+            doc = bench.run(names, scen, source, workers=cfg["workers"], latency_queries=cfg["latency_queries"],
+                            log=log, protocol=cfg["protocol"], mode=mode)
         paths = {"results": step.dir / "benchmark.json", "table": step.dir / "benchmark.md",
                  "figure": step.dir / "success_vs_latency.png"}
         from ..viz.outputs import write_benchmark
@@ -147,15 +149,19 @@ def _evaluated(root, cfg, models, rows, log) -> dict:
 
 
 def run(profile: str = DEFAULT_PROFILE, root=None, overrides: dict | None = None, only=None, log=print,
-        ship: bool = False, command: str | None = None) -> dict:
+        ship: bool = False, command: str | None = None, ray: str | None = None) -> dict:
     """The pipeline of ``profile``; returns ``{step name: record}`` (config, outputs, wall time).
 
     ``reference``: Table II of the shipped checkpoints on held-out cases (no training).
     ``quick`` / ``full``: collect -> train -> bench -> ablate -> deploy from nothing.
     ``only="train"`` stops after the training steps; ``ship`` copies the outputs into ``data/``
-    and writes the manifest (``manifest.ship``), which records ``command``.
+    and writes the manifest (``manifest.ship``), which records ``command``.  ``ray`` (``"local"`` or a
+    cluster's address) runs the benchmark and generalisation rows' episodes as Ray tasks (no step hash
+    holds it: the rows are the same).
     """
     cfg = _settings(profile, overrides)
+    if ray:
+        cfg["ray"] = ray
     root = Path(root) if root else RESULTS_DIR / "reproduce"
     root.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
@@ -296,6 +302,8 @@ def add_cli(sub) -> None:
     p.add_argument("--ship", action="store_true",
                    help="copy the run's checkpoints and results into data/ and write the manifest "
                         "data/results/reproduce_<profile>.json (profiles full and broad)")
+    from ..cluster import add_argument as add_ray
+    add_ray(p, "the benchmark and generalisation steps' episodes")
     p.set_defaults(func=_cli)
 
 
@@ -321,7 +329,9 @@ def _cli(args) -> int:
     if args.restore:
         from .manifest import restore
         restore(Path(args.root) if args.root else RESULTS_DIR / "reproduce", args.restore, profile)
-    run(profile, root=args.root, overrides=_parse_set(args.set), only=args.only, ship=args.ship,
-        command=_command(args, profile))
+    from ..cluster import Cluster
+    with Cluster(args.ray) if args.ray else contextlib.nullcontext():     # one connection for every step
+        run(profile, root=args.root, overrides=_parse_set(args.set), only=args.only, ship=args.ship,
+            command=_command(args, profile), ray=args.ray)
     print(f"total wall time {time.perf_counter() - t0:.1f} s")
     return 0

@@ -200,14 +200,15 @@ def bench_row(root, cfg, name: str, model: tuple | None, log, family: str = "eva
                     f"--protocol {cfg['protocol']}{ck} --out {step.dir}/rows.json")
 
     def work(step):
-        from ..eval import bench
+        from ..eval import bench, ray_tasks
         from ..io import atomic_write_json
         scen, source = bench.evaluation_suite(cfg["episodes"], cfg["eval_seed"], family)
         kwargs = {name: {"checkpoint": model[0]}} if model else {}
 
         def run(sc, src):
-            return bench.run([name], sc, src, workers=cfg["workers"], latency_queries=0, controller_kwargs=kwargs,
-                             log=log, protocol=cfg["protocol"], progress=False)
+            with ray_tasks.strategy(cfg.get("ray")) as mode:      # --ray: the same rows, on the cluster
+                return bench.run([name], sc, src, workers=cfg["workers"], latency_queries=0, controller_kwargs=kwargs,
+                                 log=log, protocol=cfg["protocol"], progress=False, mode=mode)
 
         in_parts = _episode_wise(name, kwargs)
         doc = _in_parts(step, run, scen, source) if in_parts else run(scen, source)
