@@ -124,6 +124,7 @@ def drive(outdir: Path) -> None:
             report.update(killed=killer.killed, resumed=ds.meta["resumed_chunks"], meta=ds.meta)
             report["ctrl_c"] = _interrupted_collection(nodes.address, outdir / "stopped.npz", mark)
             report["bench"] = _bench(nodes.address, outdir / "bench-ray.json")
+            report["row"] = _reproduce_row(outdir / "steps", nodes.address)
     (outdir / "report.json").write_text(json.dumps(report, default=str))
 
 
@@ -140,6 +141,14 @@ def _bench(address: str, out: Path) -> str:
     with ray_tasks.strategy(address) as mode:
         bench.write_outputs(bench.check_results(_bench_doc(mode)), out, log=lambda line: None)
     return str(out)
+
+
+def _reproduce_row(root: Path, ray: str | None = None) -> dict:
+    """One benchmark row of ``reproduce`` (``stages.bench_row``), on the cluster with ``ray``."""
+    from pierflow.reproduce import PROFILES, stages
+    cfg = dict(PROFILES["quick"], episodes=4, eval_seed=BENCH["seed"], **({"ray": ray} if ray else {}))
+    rec = stages.bench_row(root, cfg, "mpc", None, log=lambda line: None)
+    return {"hash": rec["hash"], "results": rec["outputs"]["results"]}
 
 
 # ----------------------------------------------------------------------------------------
@@ -195,6 +204,16 @@ def test_benchmark_on_the_cluster_repeats_the_pools_episodes(cluster_run):
         c = ray_doc["controllers"][name]
         assert c["mode"] == "ray" and c["workers"] == 2 and c["cluster"]["nodes"] == 2
         assert pool_doc["controllers"][name]["mode"] in ("parallel", "lockstep")
+
+
+def test_reproduce_rows_on_the_cluster_are_the_same_step(cluster_run, tmp_path):
+    """``reproduce --ray``: the benchmark row's episodes ran on the cluster, its step hash and rows are
+    those of the run without it (the executor is no part of what a step makes)."""
+    _, report = cluster_run
+    here = _reproduce_row(tmp_path)
+    assert report["row"]["hash"] == here["hash"]
+    ray_doc, pool_doc = (json.loads(Path(r["results"]).read_text()) for r in (report["row"], here))
+    assert ray_doc["episodes"] == pool_doc["episodes"] and ray_doc["controllers"]["mpc"]["mode"] == "ray"
 
 
 def test_ctrl_c_cancels_and_leaves_whole_parts(cluster_run):
