@@ -93,6 +93,7 @@ class Cluster:
             os.environ.setdefault(_LOOPBACK, "0")       # read when ray is imported: before it
         ray = _import_ray()
         if not ray.is_initialized():
+            reachable(self.address)
             try:
                 if self.address is None:
                     ray.init(address="local", num_cpus=self.num_cpus, include_dashboard=False,
@@ -173,6 +174,18 @@ class Cluster:
                     out += 1
         finally:
             self.cancel(refs.values())
+
+
+def reachable(address: str | None, timeout_s: float = 5.0) -> None:
+    """Refuse at once a ``host:port`` where nothing listens (Ray itself would wait minutes)."""
+    host, _, port = (address or "").rpartition(":")
+    if not host or not port.isdigit():
+        return                      # local, ``auto``, or a form Ray parses itself
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ClusterError(f"--ray {address}: no Ray head answers there ({exc.strerror or exc}); start one with "
+                           "`ray start --head` (book/cluster.md)") from None
 
 
 # ----------------------------------------------------------------------------------------

@@ -262,6 +262,17 @@ def test_the_page_figure_draws(tmp_path):
     assert (tmp_path / "s.png").stat().st_size > 10_000
 
 
+def test_an_address_where_no_head_listens_is_one_line(capsys, tmp_path):
+    from pierflow.cli import main
+    from pierflow.cluster import free_port
+    port = free_port()                                       # nothing listens there
+    out = tmp_path / "unused.npz"
+    assert main(["collect", "--rollouts", "1", "--ray", f"127.0.0.1:{port}", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no Ray head answers" in err[0]
+    assert not list(tmp_path.iterdir())                      # refused before any part folder was made
+
+
 def test_bad_counts_are_one_line(capsys):
     from pierflow.cli import main
     assert main(["study", "ray-speedup", "--repeats", "0"]) == 2

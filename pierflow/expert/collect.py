@@ -484,6 +484,9 @@ def collect(rollouts: int, out, workers: int = 1, seed: int = 0, shard=(0, 1), s
     """
     from ..progress import bar as progress_bar
     _check_args(rollouts, workers, chunk, seed)
+    if ray is not None:
+        from ..cluster import reachable
+        reachable(None if ray == "local" else ray)      # before any part folder is made
     shard = tuple(shard)
     target = _shard_target(rollouts, shard)
     out = Path(out)
