@@ -65,9 +65,9 @@ def test_collect_and_selection_follow_the_family():
             training_range(bad)
     assert val_range({"family": "broad-train"}) == "broad-val" and val_range({"family": "train"}) == "val"
     assert val_range({"family": "broad-train", "families": ["broad-train", "train"]}) == "broad-val+val"
-    from pierflow.policies.train import TrainError, train
+    from pierflow.policies.train import TrainConfig, TrainError, train
     with pytest.raises(TrainError, match="'broad-eval' is not a val range"):
-        train("pierflow", "unused.npz", "unused", closed_loop_family="broad-val+broad-eval")
+        train("pierflow", "unused.npz", "unused", TrainConfig(closed_loop_family="broad-val+broad-eval"))
 
 
 def test_the_closed_loop_over_two_val_ranges_counts_each():

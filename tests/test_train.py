@@ -1,5 +1,7 @@
 """The generic trainer: split, normaliser, losses per epoch, best checkpoint, resume, CLI, other kinds, the weight average."""
 import json
+import shlex
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +13,8 @@ from pierflow.config import H
 from pierflow.expert import dataset
 from pierflow.policies.ema import WeightAverage, applied
 from pierflow.policies.networks import load_checkpoint
-from pierflow.policies.train import TrainError, chained_history, resolve_device, resume_paths, train
+from pierflow.policies.train import chained_history, resolve_device, resume_paths, train
+from pierflow.policies.train_config import TrainConfig, TrainError
 
 
 def _toy(path, episodes=12, length=40, seed=0):
@@ -54,7 +57,7 @@ def toy(tmp_path_factory):
 def test_train_writes_best_checkpoint_with_provenance(toy, tmp_path):
     out = tmp_path / "pf"
     lines = []
-    s = train("pierflow", toy, out, epochs=3, batch_size=64, lr=1e-3, seed=0, log=lines.append, progress=False)
+    s = train("pierflow", toy, out, TrainConfig(epochs=3, batch_size=64, lr=1e-3, seed=0), log=lines.append, progress=False)
     assert s["epochs"] == 3 and len(s["history"]) == 3
     tr = [h["train"]["total"] for h in s["history"]]
     assert tr[-1] < tr[0]                                      # it learns
@@ -78,15 +81,12 @@ def test_train_writes_best_checkpoint_with_provenance(toy, tmp_path):
 
 
 def test_resume_continues_exactly(toy, tmp_path):
-    full = train("pierflow-action-only", toy, tmp_path / "a", epochs=2, batch_size=64, seed=1,
-                 log=None, progress=False)
+    full = train("pierflow-action-only", toy, tmp_path / "a", TrainConfig(epochs=2, batch_size=64, seed=1), log=None, progress=False)
 
     with pytest.raises(KeyboardInterrupt):
-        train("pierflow-action-only", toy, tmp_path / "b", epochs=2, batch_size=64, seed=1,
-              log=_stop_after_first_epoch, progress=False)
+        train("pierflow-action-only", toy, tmp_path / "b", TrainConfig(epochs=2, batch_size=64, seed=1), log=_stop_after_first_epoch, progress=False)
     assert all(p.exists() for p in resume_paths(tmp_path / "b"))
-    res = train("pierflow-action-only", toy, tmp_path / "b", epochs=2, batch_size=64, seed=1,
-                log=None, progress=False, resume=True)
+    res = train("pierflow-action-only", toy, tmp_path / "b", TrainConfig(epochs=2, batch_size=64, seed=1), log=None, progress=False, resume=True)
     for h_a, h_b in zip(full["history"], res["history"]):
         assert h_a["train"]["total"] == pytest.approx(h_b["train"]["total"], rel=1e-5)
         assert h_a["val"]["total"] == pytest.approx(h_b["val"]["total"], rel=1e-5)
@@ -95,12 +95,12 @@ def test_resume_continues_exactly(toy, tmp_path):
     for (ka, va), (kb, vb) in zip(ma.state_dict().items(), mb.state_dict().items()):
         assert ka == kb and torch.allclose(va, vb, atol=1e-5), ka
     with pytest.raises(TrainError, match="no resume state"):
-        train("pierflow", toy, tmp_path / "c", epochs=1, resume=True, log=None, progress=False)
+        train("pierflow", toy, tmp_path / "c", TrainConfig(epochs=1), resume=True, log=None, progress=False)
 
 
 @pytest.mark.parametrize("kind", ["bc", "ddpm"])
 def test_other_model_kinds_train_through_the_same_trainer(kind, toy, tmp_path):
-    s = train(kind, toy, tmp_path / kind, epochs=1, batch_size=128, log=None, progress=False)
+    s = train(kind, toy, tmp_path / kind, TrainConfig(epochs=1, batch_size=128), log=None, progress=False)
     model, cfg = load_checkpoint(tmp_path / kind, expect_kind=kind)
     assert cfg["model"]["kind"] == kind and np.isfinite(s["final_val"]["total"])
     ds = dataset.load(toy)
@@ -142,20 +142,17 @@ def test_constant_features_keep_unit_scale():
 
 def test_time_budget_fixes_the_number_of_epochs(toy, tmp_path):
     lines = []
-    s = train("bc", toy, tmp_path / "tb", epochs=50, batch_size=128, time_budget_s=1e-3, log=lines.append,
-              progress=False)
+    s = train("bc", toy, tmp_path / "tb", TrainConfig(epochs=50, batch_size=128, time_budget_min=1e-3 / 60), log=lines.append, progress=False)
     assert s["epochs"] == 1 and any("time budget" in line for line in lines)
 
 
 def test_init_from_warm_restart_records_totals(toy, tmp_path):
-    train("pierflow", toy, tmp_path / "w1", epochs=1, batch_size=128, log=None, progress=False)
-    s = train("pierflow", toy, tmp_path / "w2", epochs=1, batch_size=128, log=None, progress=False,
-              init_from=tmp_path / "w1")
+    train("pierflow", toy, tmp_path / "w1", TrainConfig(epochs=1, batch_size=128), log=None, progress=False)
+    s = train("pierflow", toy, tmp_path / "w2", TrainConfig(epochs=1, batch_size=128, init_from=str(tmp_path / "w1")), log=None, progress=False)
     _, cfg = load_checkpoint(tmp_path / "w2")
     assert cfg["training"]["epochs_total"] == 2 and cfg["training"]["init_from"]["epochs"] == 1
     # a third run keeps the whole chain: every earlier epoch, numbered on, and every command
-    train("pierflow", toy, tmp_path / "w4", epochs=1, batch_size=128, log=None, progress=False,
-          init_from=tmp_path / "w2")
+    train("pierflow", toy, tmp_path / "w4", TrainConfig(epochs=1, batch_size=128, init_from=str(tmp_path / "w2")), log=None, progress=False)
     _, cfg4 = load_checkpoint(tmp_path / "w4")
     tr4 = cfg4["training"]
     assert [h["epoch"] for h in tr4["previous_history"]] == [1, 2] and tr4["epochs_total"] == 3
@@ -163,25 +160,23 @@ def test_init_from_warm_restart_records_totals(toy, tmp_path):
     assert len(tr4["previous_runs"]) == 2
     assert s["history"][0]["train"]["total"] < 1e3
     with pytest.raises(Exception, match="expected 'pierflow'|holds"):
-        train("bc", toy, tmp_path / "w3", epochs=1, log=None, progress=False, init_from=tmp_path / "w1")
+        train("bc", toy, tmp_path / "w3", TrainConfig(epochs=1, init_from=str(tmp_path / "w1")), log=None, progress=False)
 
 
 def test_init_from_accepts_the_same_data_from_another_machine_only(toy, tmp_path):
     """The same collection on another CPU differs in the ninth digit: its bytes (and exact hash)
     differ, its fingerprint does not; a different dataset is still refused."""
-    train("bc", toy, tmp_path / "w1", epochs=1, batch_size=128, log=None, progress=False)
+    train("bc", toy, tmp_path / "w1", TrainConfig(epochs=1, batch_size=128), log=None, progress=False)
     ds = dataset.load(toy)
     other_cpu = tmp_path / "other_cpu.npz"
     dataset.save(other_cpu, obs=ds.obs + np.float32(3e-7) * np.sign(ds.obs), actions=ds.actions, state=ds.state,
                  episode_ends=ds.episode_ends, episode_seed=ds.episode_seed, meta=ds.meta)
     assert dataset.content_hash(other_cpu) != dataset.content_hash(toy)
     logs = []
-    train("bc", other_cpu, tmp_path / "w2", epochs=1, batch_size=128, log=logs.append, progress=False,
-          init_from=tmp_path / "w1")
+    train("bc", other_cpu, tmp_path / "w2", TrainConfig(epochs=1, batch_size=128, init_from=str(tmp_path / "w1")), log=logs.append, progress=False)
     assert any("fingerprint matches" in m for m in logs)
     with pytest.raises(TrainError, match="another dataset"):
-        train("bc", _toy(tmp_path / "other.npz", seed=1), tmp_path / "w3", epochs=1, batch_size=128, log=None,
-              progress=False, init_from=tmp_path / "w1")
+        train("bc", _toy(tmp_path / "other.npz", seed=1), tmp_path / "w3", TrainConfig(epochs=1, batch_size=128, init_from=str(tmp_path / "w1")), log=None, progress=False)
 
 
 def test_a_checkpoint_name_with_a_dot_keeps_it(toy, tmp_path):
@@ -190,9 +185,9 @@ def test_a_checkpoint_name_with_a_dot_keeps_it(toy, tmp_path):
     assert checkpoint_paths("d/pf-p0.3") == (Path("d/pf-p0.3.safetensors"), Path("d/pf-p0.3.json"))
     assert checkpoint_paths("d/pf.json") == (Path("d/pf.safetensors"), Path("d/pf.json"))
     assert resume_paths("d/pf-p0.3")[1] == Path("d/pf-p0.3.resume.json")
-    train("bc", toy, tmp_path / "pf-p0", epochs=1, batch_size=128, log=None, progress=False)
+    train("bc", toy, tmp_path / "pf-p0", TrainConfig(epochs=1, batch_size=128), log=None, progress=False)
     before = (tmp_path / "pf-p0.safetensors").read_bytes()
-    train("bc", toy, tmp_path / "pf-p0.3", epochs=1, batch_size=128, seed=1, log=None, progress=False)
+    train("bc", toy, tmp_path / "pf-p0.3", TrainConfig(epochs=1, batch_size=128, seed=1), log=None, progress=False)
     assert (tmp_path / "pf-p0.safetensors").read_bytes() == before
     assert (tmp_path / "pf-p0.3.safetensors").exists() and (tmp_path / "pf-p0.3.json").exists()
 
@@ -203,35 +198,82 @@ def test_patience_stops_a_run_once_its_score_stops_improving(toy, tmp_path, monk
     scores = iter([(5.0,), (6.0,), (7.0,), (8.0,), (9.0,)])
     monkeypatch.setattr(trainer, "_score", lambda run, terms: next(scores))
     lines = []
-    s = train("bc", toy, tmp_path / "p", epochs=5, batch_size=128, patience=2, log=lines.append, progress=False)
+    s = train("bc", toy, tmp_path / "p", TrainConfig(epochs=5, batch_size=128, patience=2), log=lines.append, progress=False)
     assert len(s["history"]) == 3 and s["best_epoch"] == 1
     assert any("stopping at epoch 3" in line for line in lines)
 
 
 def test_the_pipeline_records_the_train_command_it_runs(tmp_path):
-    """The full profile's train step command, parsed by `pierflow train`, is the recipe the step trains."""
+    """The full profile's train step command, parsed by `pierflow train`, is the config the step trains."""
+    from pierflow.policies.train_config import from_args
     from pierflow.reproduce import PROFILES, stages
     cfg = PROFILES["full"]
     parser = _train_parser()
     for kind in ("pierflow", "bc", "ddpm"):
         step = stages.train_step(tmp_path, cfg, kind, "h", "d.npz")
-        args = parser.parse_args(step.command.split()[3:])
-        recipe = stages._recipe(cfg, kind)
-        assert (args.epochs, args.patience, args.select) == (recipe["epochs"], recipe["patience"], recipe["select"])
-        assert args.closed_loop_cases == recipe["closed_loop_cases"] and args.batch_size == recipe["batch_size"]
-        assert args.lr == recipe["lr"] and args.seed == recipe["seed"]
+        args = parser.parse_args(shlex.split(step.command)[3:])
+        assert from_args(args) == stages.train_config(cfg, kind)
+        assert (args.model, args.data, args.batch_size, args.epochs) == (kind, "d.npz", 512, 50 if kind == "ddpm" else 100)
 
 
 def test_the_ddpm_learning_rate_is_its_own(tmp_path):
     """``ddpm_lr`` moves only the DDPM's recipe, command and step hash; the other three follow ``lr``."""
     from pierflow.reproduce import PROFILES, stages
-    cfg = dict(PROFILES["full"])
+    cfg = PROFILES["full"]
     before = {k: stages.train_step(tmp_path, cfg, k, "h", "d.npz") for k in ("pierflow", "ddpm")}
-    cfg["ddpm_lr"] = cfg["lr"] * 3
+    cfg = replace(cfg, ddpm_lr=cfg["lr"] * 3)
     after = {k: stages.train_step(tmp_path, cfg, k, "h", "d.npz") for k in ("pierflow", "ddpm")}
     assert after["pierflow"].hash == before["pierflow"].hash
-    assert after["ddpm"].hash != before["ddpm"].hash and f"--lr {cfg['ddpm_lr']:g}" in after["ddpm"].command
-    assert stages._recipe(cfg, "bc")["lr"] == cfg["lr"]
+    assert after["ddpm"].hash != before["ddpm"].hash and f"--lr {cfg['ddpm_lr']!r}" in after["ddpm"].command
+    assert stages.train_config(cfg, "bc").lr == cfg["lr"]
+
+
+# the config: one source for the trainer, its command line, the checkpoint and the step hash
+
+_CONFIGS = [TrainConfig(), TrainConfig(epochs=7, batch_size=64, lr=3e-4, seed=5, device="cpu", max_batches=3,
+                                       time_budget_min=1.5, init_from="runs/a b", select="closed-loop",
+                                       closed_loop_every=2, closed_loop_cases=9, closed_loop_family="broad-val+val",
+                                       tau_zero_frac=0.3, patience=4, ema=0.999, std_floor=0.05)]
+
+
+@pytest.mark.parametrize("cfg", _CONFIGS, ids=["defaults", "every-field"])
+def test_a_config_round_trips_through_its_command_line(cfg):
+    """config -> to_argv -> `pierflow train` parse -> the same config, and the shell line of it too."""
+    from pierflow.policies.train import argv
+    from pierflow.policies.train_config import from_args
+    args = _train_parser().parse_args(argv("bc", "d.npz", "out", cfg))
+    assert from_args(args) == cfg
+    line = shlex.join(argv("bc", "d.npz", "out", cfg))
+    assert from_args(_train_parser().parse_args(shlex.split(line))) == cfg
+
+
+def test_every_config_field_is_an_option_with_its_default():
+    import dataclasses
+
+    from pierflow.policies.train_config import from_args
+    args = _train_parser().parse_args(["train", "--model", "bc", "--out", "o"])
+    parsed = from_args(args)
+    for f in dataclasses.fields(TrainConfig):
+        assert hasattr(args, f.name), f.name
+        assert getattr(parsed, f.name) == (2 if f.name == "epochs" else f.default), f.name   # quick mode: 2 epochs
+    assert TrainConfig().batch_size == 512                 # one batch size: the shipped recipe's
+
+
+def test_the_checkpoint_records_its_config_and_the_step_hash_is_the_config(toy, tmp_path):
+    import dataclasses
+    cfg = TrainConfig(epochs=1, batch_size=128, seed=2)
+    train("bc", toy, tmp_path / "r", cfg, log=None, progress=False)
+    assert json.loads((tmp_path / "r.json").read_text())["training"]["config"] == dataclasses.asdict(cfg)
+    hashed = cfg.hashed()
+    assert {k: v for k, v in dataclasses.asdict(cfg).items() if k in hashed} == hashed
+    assert "device" not in hashed and "seed" in hashed and replace(cfg, device="cpu").hashed()["device"] == "cpu"
+
+
+def test_train_takes_a_config_and_refuses_anything_else(toy, tmp_path):
+    with pytest.raises(TrainError, match="must be a TrainConfig"):
+        train("bc", toy, tmp_path / "x", {"epochs": 1}, log=None)
+    with pytest.raises(TrainError, match="tau-zero-frac is an option of the PIER-Flow models"):
+        train("bc", toy, tmp_path / "x", TrainConfig(tau_zero_frac=0.3), log=None)
 
 
 # the weight average (pierflow.policies.ema)
@@ -257,8 +299,8 @@ def test_the_average_follows_its_formula_and_the_swap_restores_the_weights():
 
 
 def test_training_keeps_the_average_and_the_optimiser_path_is_unchanged(toy, tmp_path):
-    plain = train("bc", toy, tmp_path / "plain", epochs=2, batch_size=64, seed=3, log=None, progress=False)
-    avg = train("bc", toy, tmp_path / "avg", epochs=2, batch_size=64, seed=3, log=None, progress=False, ema=0.99)
+    plain = train("bc", toy, tmp_path / "plain", TrainConfig(epochs=2, batch_size=64, seed=3), log=None, progress=False)
+    avg = train("bc", toy, tmp_path / "avg", TrainConfig(epochs=2, batch_size=64, seed=3, ema=0.99), log=None, progress=False)
     for a, b in zip(plain["history"], avg["history"]):       # Adam steps the same weights either way
         assert a["train"]["total"] == pytest.approx(b["train"]["total"], rel=1e-6)
     assert avg["history"][-1]["val"]["total"] != pytest.approx(plain["history"][-1]["val"]["total"], rel=1e-6)
@@ -268,14 +310,14 @@ def test_training_keeps_the_average_and_the_optimiser_path_is_unchanged(toy, tmp
 
 
 def test_an_interrupted_run_resumes_its_average_exactly(toy, tmp_path):
-    kw = dict(epochs=2, batch_size=64, seed=1, progress=False, ema=0.95)
-    train("pierflow", toy, tmp_path / "a", log=None, **kw)
+    cfg = TrainConfig(epochs=2, batch_size=64, seed=1, ema=0.95)
+    train("pierflow", toy, tmp_path / "a", cfg, log=None, progress=False)
 
     with pytest.raises(KeyboardInterrupt):
-        train("pierflow", toy, tmp_path / "b", log=_stop_after_first_epoch, **kw)
+        train("pierflow", toy, tmp_path / "b", cfg, log=_stop_after_first_epoch, progress=False)
     with pytest.raises(TrainError, match="--ema 0.95, not 0.9"):
-        train("pierflow", toy, tmp_path / "b", log=None, resume=True, **dict(kw, ema=0.9))
-    train("pierflow", toy, tmp_path / "b", log=None, resume=True, **kw)
+        train("pierflow", toy, tmp_path / "b", replace(cfg, ema=0.9), log=None, resume=True, progress=False)
+    train("pierflow", toy, tmp_path / "b", cfg, log=None, resume=True, progress=False)
     (ma, _), (mb, _) = load_checkpoint(tmp_path / "a"), load_checkpoint(tmp_path / "b")
     for (ka, va), (kb, vb) in zip(ma.state_dict().items(), mb.state_dict().items()):
         assert ka == kb and torch.allclose(va, vb, atol=1e-5), ka
@@ -295,11 +337,10 @@ def test_a_std_floor_keeps_narrow_features_at_unit_scale(toy, tmp_path, capsys):
     assert float(plain.std[5]) < 0.02 and float(floored.std[5]) == 1.0
     assert float(floored.std[0]) == pytest.approx(float(plain.std[0]))
     with pytest.raises(KeyboardInterrupt):
-        train("bc", toy, tmp_path / "f", epochs=2, batch_size=64, log=_stop_after_first_epoch, progress=False,
-              std_floor=0.05)
+        train("bc", toy, tmp_path / "f", TrainConfig(epochs=2, batch_size=64, std_floor=0.05), log=_stop_after_first_epoch, progress=False)
     with pytest.raises(TrainError, match="--std-floor 0.05, not 1e-06"):
-        train("bc", toy, tmp_path / "f", epochs=2, batch_size=64, log=None, progress=False, resume=True)
-    train("bc", toy, tmp_path / "f", epochs=2, batch_size=64, log=None, progress=False, resume=True, std_floor=0.05)
+        train("bc", toy, tmp_path / "f", TrainConfig(epochs=2, batch_size=64), log=None, progress=False, resume=True)
+    train("bc", toy, tmp_path / "f", TrainConfig(epochs=2, batch_size=64, std_floor=0.05), log=None, progress=False, resume=True)
     assert json.loads((tmp_path / "f.json").read_text())["normalization"]["std_floor"] == 0.05
     assert main(["train", "--model", "bc", "--data", str(toy), "--out", str(tmp_path / "x"), "--std-floor", "-1"]) == 2
     assert "--std-floor must be a positive std" in capsys.readouterr().err
@@ -311,16 +352,16 @@ def test_a_bad_decay_is_refused_by_name(toy, tmp_path, capsys):
 
 
 def test_the_pipeline_trains_every_model_with_the_profiles_average(tmp_path):
-    """``--set ema=DECAY`` reaches all four train steps; ``ema`` 0 (the profiles') leaves recipe and hash as before."""
+    """``--set ema=DECAY`` reaches all four train steps; ``ema`` 0 (the profiles') leaves config and hash as before."""
     from pierflow.reproduce import PROFILES, stages
     parser = _train_parser()
-    cfg = dict(PROFILES["full"], ema=0.999)
+    cfg = replace(PROFILES["full"], ema=0.999)
     for kind in ("pierflow", "pierflow-action-only", "bc", "ddpm"):
         step = stages.train_step(tmp_path, cfg, kind, "h", "d.npz")
-        assert parser.parse_args(step.command.split()[3:]).ema == 0.999 == stages._recipe(cfg, kind)["ema"]
-    off = dict(PROFILES["full"])
+        assert parser.parse_args(shlex.split(step.command)[3:]).ema == 0.999 == stages.train_config(cfg, kind).ema
+    off = PROFILES["full"]
     assert off["ema"] == 0.0
     without = stages.train_step(tmp_path, off, "bc", "h", "d.npz")
-    assert "--ema" not in without.command and "ema" not in stages._recipe(off, "bc")
-    del off["ema"]
-    assert stages.train_step(tmp_path, off, "bc", "h", "d.npz").hash == without.hash
+    assert "--ema" not in without.command and "ema" not in stages.train_config(off, "bc").hashed()
+    plain = {k: v for k, v in off.items() if k != "ema"}
+    assert stages.train_step(tmp_path, plain, "bc", "h", "d.npz").hash == without.hash

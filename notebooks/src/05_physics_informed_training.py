@@ -108,13 +108,13 @@ vl.rollout_comparison(chunks);
 # %%
 import tempfile
 from pathlib import Path
-from pierflow.policies.train import train
+from pierflow.policies.train import TrainConfig, train
 
 work = Path(tempfile.mkdtemp())
+recipe = TrainConfig(epochs=book.scale(4, 2), batch_size=256, lr=1e-3, max_batches=book.scale(None, 10))
 runs = {}
 for kind in ("pierflow", "pierflow-action-only"):
-    runs[kind] = train(kind, dataset.SAMPLE, work / kind, epochs=book.scale(4, 2), batch_size=256,
-                       lr=1e-3, max_batches=book.scale(None, 10), log_every=1, progress=False)
+    runs[kind] = train(kind, dataset.SAMPLE, work / kind, recipe, log_every=1, progress=False)
 
 # %%
 fig, axes = plt.subplots(1, 2, figsize=(11, 4))

@@ -84,9 +84,10 @@ except CheckpointError as exc:
     import tempfile
     from pathlib import Path
     from pierflow.expert import dataset
-    from pierflow.policies.train import train
+    from pierflow.policies.train import TrainConfig, train
     tmp = Path(tempfile.mkdtemp()) / "pf"
-    train("pierflow", dataset.SAMPLE, tmp, epochs=1, max_batches=book.scale(200, 20), progress=False, log=None)
+    train("pierflow", dataset.SAMPLE, tmp, TrainConfig(epochs=1, batch_size=256, max_batches=book.scale(200, 20)),
+          progress=False, log=None)
     ctrl8 = pierflow.load_controller("pierflow", checkpoint=tmp, M=8)
 print(ctrl8)
 

@@ -183,6 +183,7 @@ def add_cli(sub) -> None:
     p.add_argument("--md", help="also write markdown tables here")
     p.add_argument("--figure", help="also write the ablation figure here (.png)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--parts-dir", help="save each variant here when done; a rerun resumes from them")
     protocols.add_argument(p)
     p.set_defaults(func=_cli)
 
@@ -200,7 +201,7 @@ def _cli(args) -> int:
     doc = run(scen, source, groups=groups, steps=_ints(args.steps), candidates=_ints(args.candidates),
               checkpoints={k: v["checkpoint"] for k, v in ckpt.items()},
               latency_queries=args.latency_queries, batch_size=args.batch_size, threads=args.threads or None,
-              progress=not args.no_progress, protocol=args.protocol)
+              progress=not args.no_progress, protocol=args.protocol, parts_dir=args.parts_dir)
     write_outputs(doc, args.out)      # --md, --figure: pierflow.viz.outputs.after_command
     return 0
 

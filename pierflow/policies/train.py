@@ -30,7 +30,9 @@ and ``config()``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
+import shlex
 import sys
 import time
 from dataclasses import dataclass, field
@@ -39,22 +41,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..config import quick_or
-from ..errors import PierflowError
 from ..io import atomic_path, atomic_write_json, read_json
 from . import ema as ema_mod
+from . import train_config
 from .networks import MODEL_KINDS, build_model, checkpoint_paths, count_parameters, save_checkpoint
+from .train_config import LR_FLOOR, SELECT, SPLIT_SEED, STD_FLOOR, TrainConfig, TrainError
 
-SPLIT_SEED = 0          # the 90/10 episode split is the same for every model and training seed
+__all__ = ["LR_FLOOR", "SELECT", "SPLIT_SEED", "STD_FLOOR", "TrainConfig", "TrainError", "train"]
 VAL_FRAC = 0.1
 VAL_NOISE_SEED = 12345  # validation losses use the same noise draws every epoch
-LR_FLOOR = 0.1          # the cosine schedule ends at lr * LR_FLOOR
-DEFAULTS = {"epochs": 20, "batch_size": 256, "lr": 1e-3, "seed": 0}
-SELECT = ("val", "closed-loop")
-
-
-class TrainError(PierflowError):
-    """Bad training arguments, an unusable dataset or resume state."""
 
 
 # ----------------------------------------------------------------------------------------
@@ -69,9 +64,6 @@ def resolve_device(device: str = "auto") -> torch.device:
     if device not in ("cpu", "cuda"):
         raise TrainError(f"--device must be auto, cpu or cuda, got {device!r}")
     return torch.device(device)
-
-
-STD_FLOOR = 1e-6     # features with a smaller std in the training split keep a unit scale (fit_normalizer)
 
 
 def fit_normalizer(normalizer, obs, floor: float = STD_FLOOR) -> None:
@@ -226,6 +218,7 @@ class Run:
     ema: float = 0.0
     val_family: str | None = None    # the closed loop's val range(s): named (``--closed-loop-family``), else the data's
     std_floor: float = STD_FLOOR     # the normaliser's unit-scale floor (``fit_normalizer``)
+    config: dict | None = None       # ``asdict`` of the run's ``TrainConfig`` (the checkpoint's record of it)
 
 
 @dataclass
@@ -391,64 +384,53 @@ def _finish(run: Run, out, prog: Progress, wall: float, previous, keep_resume: b
     return wpath
 
 
-def _check_args(kind: str, epochs: int, batch_size: int, lr: float, select: str, ema: float,
-                closed_loop_family: str | None = None, std_floor: float | None = None) -> None:
-    if kind not in MODEL_KINDS:
-        raise TrainError(f"unknown model {kind!r}; choose from {', '.join(MODEL_KINDS)}")
-    if epochs < 1 or batch_size < 1 or not lr > 0:
-        raise TrainError(f"epochs ({epochs}) and batch size ({batch_size}) must be >= 1 and lr ({lr}) > 0")
-    if select not in SELECT:
-        raise TrainError(f"--select must be one of {', '.join(SELECT)}, got {select!r}")
-    if ema and not 0.0 < ema < 1.0:
-        raise TrainError(f"--ema must be a decay in (0, 1) (0: no weight average), got {ema:g}")
-    if std_floor is not None and not 0.0 < std_floor < math.inf:
-        raise TrainError(f"--std-floor must be a positive std, got {std_floor:g}")
-    from .selection import val_ranges_problem
-    problem = val_ranges_problem(closed_loop_family or "val")
-    if problem:
-        raise TrainError(f"--closed-loop-family: {problem}")
+def _run_of(kind: str, cfg: TrainConfig, command: str | None) -> Run:
+    """The run that ``cfg`` describes for ``kind`` (its selection resolved, its device found)."""
+    cfg.check(kind)
+    return Run(kind, cfg.epochs, cfg.batch_size, cfg.lr, cfg.seed, resolve_device(cfg.device),
+               max_batches=cfg.max_batches, command=command, select=cfg.selection(kind),
+               closed_loop_every=int(cfg.closed_loop_every or 0), closed_loop_cases=int(cfg.closed_loop_cases),
+               patience=cfg.patience, ema=float(cfg.ema or 0.0), val_family=cfg.closed_loop_family,
+               std_floor=float(cfg.std_floor), config=dataclasses.asdict(cfg))
 
 
-def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_size: int = DEFAULTS["batch_size"],
-          lr: float = DEFAULTS["lr"], seed: int = DEFAULTS["seed"], device: str = "auto", resume: bool = False,
-          log=print, progress: bool = True, max_batches: int | None = None, keep_resume: bool = False,
-          model_kwargs: dict | None = None, command: str | None = None, log_every: int = 10,
-          time_budget_s: float | None = None, init_from=None, select: str | None = None,
-          closed_loop_every: int = 0, closed_loop_cases: int = 200, patience: int | None = None,
-          ema: float = 0.0, closed_loop_family: str | None = None, std_floor: float | None = None) -> dict:
-    """Train a ``kind`` model on a dataset and write its best checkpoint to ``out``.
+def train(kind: str, data_path, out, cfg: TrainConfig | None = None, *, resume: bool = False, log=print,
+          progress: bool = True, keep_resume: bool = False, model_kwargs: dict | None = None,
+          command: str | None = None, log_every: int = 10) -> dict:
+    """Train a ``kind`` model on a dataset with the recipe ``cfg`` and write its best checkpoint to ``out``.
 
-    ``data_path`` is a dataset file (or an already loaded dataset object).  ``max_batches``
-    caps the mini-batches per epoch.  ``time_budget_s`` fixes the number of epochs after the
-    first one of this run (the cosine schedule then follows the fixed number).  ``init_from``
-    starts from an earlier checkpoint of the same kind and dataset (a warm restart).
-    Selection (``select``): ``"val"`` keeps the epoch with the lowest validation ``total``;
-    ``"closed-loop"`` (the default for ``ddpm``) the one with the highest closed-loop success on
-    ``closed_loop_cases`` validation-family cases, run every ``closed_loop_every`` epochs
-    (``pierflow.policies.selection``; never evaluation cases), the val range of the dataset's family
-    unless ``closed_loop_family`` names others (``"broad-val"``, ``"broad-val+val"``).  ``patience`` stops after that many
-    epochs without a better score.  ``std_floor``: features with a smaller std keep a unit scale in the
-    normaliser (``fit_normalizer``; default ``STD_FLOOR``).  ``ema`` in (0, 1) scores and keeps an exponential moving average
-    of the weights with that decay (``pierflow.policies.ema``; 0: the weights themselves).
+    ``data_path`` is a dataset file (or an already loaded dataset object); ``cfg`` is a
+    ``TrainConfig`` (default: its defaults), recorded whole in the checkpoint
+    (``training.config``).  ``time_budget_min`` fixes the number of epochs after the first one of
+    this run (the cosine schedule then follows the fixed number); ``init_from`` starts from an
+    earlier checkpoint of the same kind and dataset (a warm restart).  Selection: ``"val"`` keeps
+    the epoch with the lowest validation ``total``; ``"closed-loop"`` (the default for ``ddpm`` with
+    ``closed_loop_every``) the one with the highest closed-loop success on ``closed_loop_cases``
+    validation-family cases (``pierflow.policies.selection``; never evaluation cases), the val range
+    of the dataset's family unless ``closed_loop_family`` names others.  ``patience`` stops after
+    that many epochs without a better score; ``std_floor`` is the normaliser's unit-scale floor
+    (``fit_normalizer``); ``ema`` in (0, 1) scores and keeps an average of the weights
+    (``pierflow.policies.ema``).  ``resume`` continues from the resume state beside ``out``;
+    ``model_kwargs`` are further options of the model (``networks.build_model``).
     Returns a summary dict (``checkpoint``, ``epochs``, ``best_epoch``, ``history``,
     ``final_val``, ``wall_s``, ``seconds_per_epoch``, ...).
     """
-    select = select or ("closed-loop" if kind == "ddpm" and closed_loop_every else "val")
-    _check_args(kind, epochs, batch_size, lr, select, ema, closed_loop_family, std_floor)
+    cfg = cfg or TrainConfig()
+    if not isinstance(cfg, TrainConfig):
+        raise TrainError(f"train: cfg must be a TrainConfig, got {type(cfg).__name__}")
+    run = _run_of(kind, cfg, command)
+    model_kwargs = {**cfg.model_kwargs(), **(model_kwargs or {})}
+    time_budget_s = cfg.time_budget_min * 60 if cfg.time_budget_min else None
     log = log or (lambda *a, **k: None)
-    run = Run(kind, epochs, batch_size, lr, seed, resolve_device(device), max_batches=max_batches,
-              command=command, select=select, closed_loop_every=int(closed_loop_every or 0),
-              closed_loop_cases=int(closed_loop_cases), patience=patience, ema=float(ema or 0.0),
-              val_family=closed_loop_family, std_floor=float(std_floor or STD_FLOOR))
     t_start = time.perf_counter()
-    model, (tr_obs, tr_act, va_obs, va_act), previous = _prepare(run, data_path, model_kwargs, init_from, log)
-    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    model, (tr_obs, tr_act, va_obs, va_act), previous = _prepare(run, data_path, model_kwargs, cfg.init_from, log)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     average = ema_mod.WeightAverage(model, run.ema) if run.ema else None
     prog = _resume(run, out, model, opt, average, log) if resume else Progress()
     n_par = count_parameters(model)
     log(f"training {kind} ({n_par:,} parameters) on {run.device}: {run.n_train:,} train / {run.n_val:,} val "
-        f"samples from {run.source}, {epochs} epochs, batch {batch_size}, lr {lr:g}, seed {seed}, "
-        f"selection by {select}" + (f", weight average {run.ema:g}" if average else ""))
+        f"samples from {run.source}, {cfg.epochs} epochs, batch {cfg.batch_size}, lr {cfg.lr:g}, seed {cfg.seed}, "
+        f"selection by {run.select}" + (f", weight average {run.ema:g}" if average else ""))
     epoch = prog.start_epoch
     while epoch < run.epochs:
         t0 = time.perf_counter()
@@ -474,14 +456,14 @@ def train(kind: str, data_path, out, epochs: int = DEFAULTS["epochs"], batch_siz
         log(f"epoch {epoch + 1}/{run.epochs} ({secs:.1f} s): train {_fmt(tr_terms)} | val {_fmt(va_terms)}"
             + ("  * best" if improved else ""))
         epoch += 1
-        if patience and prog.best_epoch > 0 and epoch - prog.best_epoch >= patience:
-            log(f"no better {select} score for {patience} epochs: stopping at epoch {epoch}")
+        if run.patience and prog.best_epoch > 0 and epoch - prog.best_epoch >= run.patience:
+            log(f"no better {run.select} score for {run.patience} epochs: stopping at epoch {epoch}")
             break
     if prog.start_epoch >= run.epochs:
         log(f"nothing to do: {prog.start_epoch} of {run.epochs} epochs already trained")
     wall = prog.elapsed_before + time.perf_counter() - t_start
     wpath = _finish(run, out, prog, wall, previous, keep_resume)
-    log(f"wrote {wpath} (best epoch {prog.best_epoch}, {select} score {prog.best_score[0]:.4g}) in {wall:.0f} s")
+    log(f"wrote {wpath} (best epoch {prog.best_epoch}, {run.select} score {prog.best_score[0]:.4g}) in {wall:.0f} s")
     return _summary(run, prog, wpath, wall, n_par)
 
 
@@ -554,7 +536,8 @@ def _extra(run: Run, prog: Progress, wall: float) -> dict:
                                       "val_total": h["val"]["total"],
                                       **{k: v for k, v in h["val"].items() if k.startswith(("cl_", "x0_t"))}}
                                      for h in history],
-                         "command": run.command or " ".join(["python -m pierflow"] + sys.argv[1:])}}
+                         "command": run.command or " ".join(["python -m pierflow"] + sys.argv[1:]),
+                         "config": run.config}}
 
 
 # ----------------------------------------------------------------------------------------
@@ -566,74 +549,18 @@ def add_cli(sub) -> None:
     p.add_argument("--model", required=True, choices=list(MODEL_KINDS))
     p.add_argument("--data", default=None, help="dataset .npz (default: the full dataset in data/)")
     p.add_argument("--out", required=True, help="checkpoint path (NAME, NAME.safetensors or NAME.json)")
-    p.add_argument("--epochs", type=int, default=quick_or(DEFAULTS["epochs"], 2), help="passes over the training split")
-    p.add_argument("--batch-size", type=int, default=DEFAULTS["batch_size"], help="samples per Adam step")
-    p.add_argument("--lr", type=float, default=DEFAULTS["lr"], help=f"initial Adam learning rate (cosine to {LR_FLOOR:g} x)")
-    p.add_argument("--seed", type=int, default=DEFAULTS["seed"], help="initialisation, batches and noise "
-                   f"(the train/val split is fixed, seed {SPLIT_SEED})")
-    p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"], help="auto: the GPU if present")
+    train_config.add_arguments(p)                    # the recipe: one option per TrainConfig field
     p.add_argument("--resume", action="store_true", help="continue from OUT.resume.* of an interrupted run")
-    p.add_argument("--max-batches", type=int, default=None, help="cap on mini-batches per epoch")
+    p.add_argument("--resume-if-any", action="store_true",
+                   help="continue from OUT.resume.* when it is there, else start (what a pipeline step runs)")
     p.add_argument("--keep-resume", action="store_true", help="keep OUT.resume.* after the run")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bars")
-    p.add_argument("--init-from", default=None, help="start from this checkpoint's weights (warm restart)")
-    p.add_argument("--time-budget-min", type=float, default=None,
-                   help="fix the number of epochs after the first so that training fits this many minutes")
-    p.add_argument("--select", choices=SELECT, default=None,
-                   help="checkpoint selection (default: closed-loop for ddpm when --closed-loop-every is set, else val)")
-    p.add_argument("--closed-loop-every", type=int, default=0,
-                   help="run the closed-loop score on validation-family cases every N epochs (0: never)")
-    p.add_argument("--closed-loop-cases", type=int, default=200, help="validation-family cases of that score")
-    p.add_argument("--closed-loop-family", default=None,
-                   help="the val range(s) of that score, e.g. broad-val or broad-val+val (default: the dataset's)")
-    p.add_argument("--tau-zero-frac", type=float, default=None,
-                   help="PIER-Flow only: share of each batch trained at flow time tau = 0, the one k = 1 queries "
-                        "(default 0: tau ~ U(0, 1))")
-    p.add_argument("--patience", type=int, default=None, help="stop after N epochs without a better score")
-    p.add_argument("--ema", type=float, default=0.0,
-                   help="score and keep an exponential moving average of the weights with this decay (0: off)")
-    p.add_argument("--std-floor", type=float, default=STD_FLOOR,
-                   help="features whose std in the training split is below this keep a unit scale in the normaliser")
     p.set_defaults(func=_cli)
 
 
-def _command_line(args, data) -> str:
-    """The canonical command line of a run (every option spelled out, for the checkpoint JSON)."""
-    cmd = (f"python -m pierflow train --model {args.model} --data {data} --out {args.out} "
-           f"--epochs {args.epochs} --batch-size {args.batch_size} --lr {args.lr:g} --seed {args.seed} "
-           f"--device {args.device}")
-    if args.max_batches:
-        cmd += f" --max-batches {args.max_batches}"
-    if args.time_budget_min:
-        cmd += f" --time-budget-min {args.time_budget_min:g}"
-    if args.init_from:
-        cmd += f" --init-from {args.init_from}"
-    if args.select:
-        cmd += f" --select {args.select}"
-    if args.closed_loop_every:
-        cmd += f" --closed-loop-every {args.closed_loop_every} --closed-loop-cases {args.closed_loop_cases}"
-    if args.closed_loop_family:
-        cmd += f" --closed-loop-family {args.closed_loop_family}"
-    if args.patience:
-        cmd += f" --patience {args.patience}"
-    if args.tau_zero_frac is not None:
-        cmd += f" --tau-zero-frac {args.tau_zero_frac:g}"
-    if args.ema:
-        cmd += f" --ema {args.ema:g}"
-    if args.std_floor != STD_FLOOR:
-        cmd += f" --std-floor {args.std_floor:g}"
-    return cmd + (" --resume" if args.resume else "")
-
-
-def _model_kwargs(args) -> dict | None:
-    """Model options of the command line (``--tau-zero-frac``: PIER-Flow kinds only)."""
-    if args.tau_zero_frac is None:
-        return None
-    if not args.model.startswith("pierflow"):
-        raise TrainError(f"--tau-zero-frac is an option of the PIER-Flow models, not of {args.model!r}")
-    if not 0.0 <= args.tau_zero_frac < 1.0:
-        raise TrainError(f"--tau-zero-frac must be in [0, 1), got {args.tau_zero_frac:g}")
-    return {"tau_zero_frac": args.tau_zero_frac}
+def argv(kind: str, data, out, cfg: TrainConfig, *flags: str) -> list[str]:
+    """``python -m pierflow train ...`` as an argument list: the run of ``kind`` on ``data`` with ``cfg``."""
+    return ["train", "--model", kind, "--data", str(data), "--out", str(out), *cfg.to_argv(), *flags]
 
 
 def _cli(args) -> int:
@@ -641,14 +568,12 @@ def _cli(args) -> int:
     if data is None:
         from ..expert.dataset import DEFAULT_FULL
         data = DEFAULT_FULL
-    summary = train(args.model, data, args.out, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
-                    seed=args.seed, device=args.device, resume=args.resume, progress=not args.no_progress,
-                    max_batches=args.max_batches, keep_resume=args.keep_resume,
-                    time_budget_s=args.time_budget_min * 60 if args.time_budget_min else None,
-                    init_from=args.init_from, select=args.select, closed_loop_every=args.closed_loop_every,
-                    closed_loop_cases=args.closed_loop_cases, patience=args.patience, ema=args.ema,
-                    closed_loop_family=args.closed_loop_family, std_floor=args.std_floor,
-                    model_kwargs=_model_kwargs(args), command=_command_line(args, data))
+    cfg = train_config.from_args(args)
+    resume = args.resume or (args.resume_if_any and resume_paths(args.out)[1].exists())
+    flags = [f for f, on in (("--resume", args.resume), ("--resume-if-any", args.resume_if_any)) if on]
+    command = "python -m pierflow " + shlex.join(argv(args.model, data, args.out, cfg, *flags))
+    summary = train(args.model, data, args.out, cfg, resume=resume, progress=not args.no_progress,
+                    keep_resume=args.keep_resume, command=command)
     fv = summary["final_val"] or {}
     print(f"{args.model}: {summary['epochs']} epochs in {summary['wall_s']:.0f} s "
           f"({summary['seconds_per_epoch']} s/epoch), final val {_fmt(fv)}; best epoch {summary['best_epoch']} "

@@ -36,6 +36,7 @@ from ..config import RESULTS_DIR
 from ..io import atomic_write_json, atomic_write_text, read_json
 from ..registry import PAPER_CONTROLLERS
 from . import broad, stages
+from .profiles import PaperProfile, Profile, ReferenceProfile, as_dict, override
 from .steps import PIPELINE_VERSION, ReproduceError, Step, digest, run_step
 
 __all__ = ["PIPELINE_VERSION", "PROFILES", "ReproduceError", "Step", "digest", "run", "summary_lines"]
@@ -46,41 +47,36 @@ TABLE_ROWS = ("mpc", "mpc-single-start", "cbf", "cbf-half-margin", "bc", "ddpm",
               "pierflow-shielded", "bc-shielded", "ddim-shielded", "ddpm-shielded")
 DEPLOY_CONTROLLERS = ("pierflow", "pierflow-shielded", "mpc", "cbf", "ddim")
 DEFAULT_PROFILE = "reference"
-_RECIPE = {"batch_size": 512, "lr": 1e-3, "train_seed": 0}
-_ABLATE = {"steps": [1, 5, 10, 15, 20], "candidates": [1, 2, 4, 8]}
+_RECIPE = {"batch_size": 512, "lr": 1e-3, "train_seed": 0}      # the shipped runs' (TrainConfig's batch size)
+_ABLATE = {"steps": (1, 5, 10, 15, 20), "candidates": (1, 2, 4, 8)}
 
 PROFILES = {
     # the default of `make reproduce`: the shipped reference checkpoints on held-out evaluation cases
-    "reference": {"shipped": True, "controllers": list(CONTROLLERS), "episodes": 300, "eval_seed": 0,
-                  "latency_queries": 200, "workers": 2, "protocol": "paper"},
+    "reference": ReferenceProfile(controllers=tuple(CONTROLLERS), episodes=300, eval_seed=0, latency_queries=200,
+                                  workers=2, protocol="paper"),
     # a demonstration of the pipeline on tiny data: its models are barely trained, not a result
-    "quick": {"rollouts": 30, "collect_seed": 0, "epochs": 3, "ddpm_epochs": 3, "batch_size": 256, "lr": 3e-4, "ddpm_lr": 3e-4,
-              "train_seed": 0, "select": "val", "closed_loop_every": 0, "closed_loop_cases": 0, "patience": 0,
-              "tau_zero_frac": 0.0, "ema": 0.0,
-              "controllers": list(CONTROLLERS), "episodes": 20, "eval_seed": 0, "latency_queries": 20,
-              "ablate_episodes": 20, **_ABLATE, "deploy_controllers": list(DEPLOY_CONTROLLERS), "workers": 2,
-              "protocol": "paper"},
+    "quick": PaperProfile(rollouts=30, collect_seed=0, epochs=3, ddpm_epochs=3, batch_size=256, lr=3e-4, ddpm_lr=3e-4,
+                          train_seed=0, select="val", closed_loop_every=0, closed_loop_cases=0, patience=0,
+                          tau_zero_frac=0.0, ema=0.0, controllers=tuple(CONTROLLERS), episodes=20, eval_seed=0,
+                          latency_queries=20, ablate_episodes=20, **_ABLATE, deploy_controllers=DEPLOY_CONTROLLERS,
+                          workers=2, protocol="paper"),
     # the shipped recipe: every model selected by its closed loop on 500 val-family cases every 10 epochs,
     # stopped once two checks in a row find nothing better (data/README: how the epochs were chosen)
-    "full": {"rollouts": 2000, "collect_seed": 0, "epochs": 100, "ddpm_epochs": 50, **_RECIPE, "ddpm_lr": 1e-3,
-             "select": "closed-loop", "closed_loop_every": 10, "closed_loop_cases": 500, "patience": 20,
-             "tau_zero_frac": 0.3, "ema": 0.0,
-             "controllers": list(TABLE_ROWS), "episodes": 2000, "eval_seed": 0, "latency_queries": 200,
-             "ablate_episodes": 2000, **_ABLATE, "deploy_controllers": list(DEPLOY_CONTROLLERS), "workers": 2,
-             "protocol": "paper", "confirm": True},
+    "full": PaperProfile(rollouts=2000, collect_seed=0, epochs=100, ddpm_epochs=50, **_RECIPE, ddpm_lr=1e-3,
+                         select="closed-loop", closed_loop_every=10, closed_loop_cases=500, patience=20,
+                         tau_zero_frac=0.3, ema=0.0, controllers=TABLE_ROWS, episodes=2000, eval_seed=0,
+                         latency_queries=200, ablate_episodes=2000, **_ABLATE, deploy_controllers=DEPLOY_CONTROLLERS,
+                         workers=2, protocol="paper", confirm=True),
 }
 # beyond the paper's family: the same recipe on the broad family, and the generalisation table (broad.py)
 PROFILES["broad"] = broad.settings(PROFILES["full"], TABLE_ROWS)
 
 
-def _settings(profile: str, overrides: dict | None) -> dict:
+def _settings(profile: str, overrides: dict | None) -> Profile:
+    """The settings of ``profile`` with ``overrides`` (``--set``; each value read as its setting's type)."""
     if profile not in PROFILES:
         raise ReproduceError(f"unknown profile {profile!r}; choose from {', '.join(PROFILES)}")
-    cfg = dict(PROFILES[profile])
-    for k, v in (overrides or {}).items():
-        if k not in cfg:
-            raise ReproduceError(f"--set {k}: unknown setting; the profile has {', '.join(cfg)}")
-        cfg[k] = v
+    cfg = override(PROFILES[profile], profile, overrides or {})
     from ..registry import REGISTRY
     bad = [n for n in list(cfg["controllers"]) + list(cfg.get("deploy_controllers", [])) if n not in REGISTRY]
     if bad:
@@ -96,19 +92,13 @@ def _bench_shipped(root, cfg, log) -> dict:
                                 "latency_queries": cfg["latency_queries"], "workers": cfg["workers"],
                                 "protocol": cfg["protocol"], "models": models,
                                 "evaluation": stages.EVALUATION_VERSION})
-    step.command = (f"python -m pierflow bench --controllers {','.join(names)} --episodes {cfg['episodes']} "
-                    f"--seed {cfg['eval_seed']} --protocol {cfg['protocol']} --out {step.dir}/benchmark.json")
+    paths, opts = stages._table_outputs(step, "benchmark", "success_vs_latency.png")
+    step.argv = ["bench", "--controllers", ",".join(names), "--episodes", cfg["episodes"], "--seed", cfg["eval_seed"],
+                 "--workers", cfg["workers"], "--latency-queries", cfg["latency_queries"], "--protocol", cfg["protocol"],
+                 *opts]
 
     def work(step):
-        from ..eval import bench
-        scen, source = bench.evaluation_suite(cfg["episodes"], cfg["eval_seed"])
-        doc = bench.run(names, scen, source, workers=cfg["workers"], latency_queries=cfg["latency_queries"],
-                        log=log, protocol=cfg["protocol"])
-        paths = {"results": step.dir / "benchmark.json", "table": step.dir / "benchmark.md",
-                 "figure": step.dir / "success_vs_latency.png"}
-        from ..viz.outputs import write_benchmark
-        write_benchmark(bench.check_results(doc), paths["results"], paths["table"], paths["figure"], log=log)
-        return {k: str(v) for k, v in paths.items()}
+        return stages._written(step, paths)
 
     return run_step(step, work, log)
 
@@ -156,7 +146,7 @@ def run(profile: str = DEFAULT_PROFILE, root=None, overrides: dict | None = None
     and writes the manifest (``manifest.ship``), which records ``command``.
     """
     cfg = _settings(profile, overrides)
-    root = Path(root) if root else RESULTS_DIR / "reproduce"
+    root = (Path(root) if root else RESULTS_DIR / "reproduce").resolve()    # the steps' commands run from the repository root
     root.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
     if ship and only:
@@ -236,7 +226,7 @@ def _report(root: Path, profile: str, cfg: dict, records: dict, wall: float, log
     lines = [f"# pierflow reproduce --profile {profile}", ""]
     if profile == "quick":
         lines += [DEMO_BANNER, ""]
-    lines += [f"Settings: `{json.dumps(cfg, sort_keys=True)}`", "",
+    lines += [f"Settings: `{json.dumps(as_dict(cfg), sort_keys=True)}`", "",
               f"This run: {wall:.1f} s (steps skipped when already built).", "",
               "| Step | Folder | Built in (s) |", "|---|---|---|"]
     for name, rec in records.items():
@@ -252,7 +242,7 @@ def _report(root: Path, profile: str, cfg: dict, records: dict, wall: float, log
             fig = Path(fig)
             lines += ["", f"![{name}]({fig.relative_to(root) if fig.is_relative_to(root) else fig})"]
     atomic_write_text(root / f"{profile}.md", "\n".join(lines) + "\n")
-    atomic_write_json(root / f"{profile}.json", {"profile": profile, "settings": cfg, "wall_s": round(wall, 2),
+    atomic_write_json(root / f"{profile}.json", {"profile": profile, "settings": as_dict(cfg), "wall_s": round(wall, 2),
                                                  "steps": records})
     key = "table" if "table" in records else "bench"
     if key in records:
@@ -265,15 +255,13 @@ def _report(root: Path, profile: str, cfg: dict, records: dict, wall: float, log
 
 
 def _parse_set(items) -> dict:
+    """``--set KEY=VALUE`` items as ``{key: text}``; each text is read as its setting's type (``profiles.override``)."""
     out = {}
     for item in items or []:
         if "=" not in item:
             raise ReproduceError(f"--set {item!r}: write KEY=VALUE")
         k, v = item.split("=", 1)
-        try:
-            out[k] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k] = v
+        out[k] = v
     return out
 
 

@@ -33,6 +33,7 @@ by its closed loop on broad-val.  ``--set paper_rollouts=0`` trains on the broad
 from __future__ import annotations
 
 from . import stages
+from .profiles import BroadProfile, changed
 from .steps import ReproduceError, Step, run_step
 
 MODELS = ("pierflow", "bc")               # trained on the broad family, shipped as <kind>-broad
@@ -50,14 +51,14 @@ BROAD_ROLLOUTS, PAPER_ROLLOUTS = 4000, 2000
 PATIENCE = 0
 
 
-def settings(full: dict, table_rows) -> dict:
+def settings(full, table_rows) -> BroadProfile:
     """The broad profile: the full profile's recipe on the broad family, every row on both families."""
     keep = ("collect_seed", "epochs", "ddpm_epochs", "batch_size", "lr", "train_seed", "ddpm_lr", "select",
             "closed_loop_every", "closed_loop_cases", "tau_zero_frac", "ema", "workers", "protocol")
-    return {"family": "broad", "rollouts": BROAD_ROLLOUTS, **{k: full[k] for k in keep}, "patience": PATIENCE,
-            "controllers": [*table_rows, *BROAD_ROWS], "families": list(FAMILIES), "episodes": 1000,
-            "eval_seed": 0, "storage": STORAGE, "dagger": 0, "dagger_seed": 1, "paper_rollouts": PAPER_ROLLOUTS,
-            "select_on": "broad-val", "std_floor": 0.0, "confirm": True}
+    return BroadProfile(family="broad", rollouts=BROAD_ROLLOUTS, **{k: full[k] for k in keep}, patience=PATIENCE,
+                        controllers=(*table_rows, *BROAD_ROWS), families=tuple(FAMILIES), episodes=1000,
+                        eval_seed=0, storage=STORAGE, dagger=0, dagger_seed=1, paper_rollouts=PAPER_ROLLOUTS,
+                        select_on="broad-val", std_floor=0.0, confirm=True)
 
 
 def trained(root, cfg, profile, data_rec, log, tag: str = "") -> tuple[dict, dict]:
@@ -99,12 +100,10 @@ def pack(root, cfg, kind: str, train_rec: dict, log, tag: str = "") -> dict:
     src = train_rec["outputs"]["checkpoint"]
     step = Step(root, f"pack-{kind}-broad{tag}", {"model": train_rec["hash"], "dtype": cfg["storage"]})
     out = step.dir / f"{kind}-broad"
-    step.command = f"python -m pierflow pack {src} --dtype {cfg['storage']} --out {out}"
+    step.argv = ["pack", src, "--dtype", cfg["storage"], "--out", out]
 
     def work(step):
-        from ..policies.networks import pack_checkpoint
-        info = pack_checkpoint(src, out, cfg["storage"])["storage"]
-        log(f"packed {kind}-broad ({cfg['storage']}): largest weight change {info['max_abs_weight_change']:.2e}")
+        step.call()
         return {"checkpoint": str(out), **stages._ckpt_files(out)}
 
     return run_step(step, work, log)
@@ -114,7 +113,7 @@ def dagger(root, cfg, profile, expert_rec, log, tag: str = "") -> tuple[dict, di
     """One round of DAgger: ``({role: record}, the aggregate's record)``.  Round 0 is the PIER-Flow of
     the expert's episodes (``tag``: ``-mixed`` for the union with the paper's), trained and packed as
     shipped (without ``std_floor``); it drives, the expert labels (``relabelled``)."""
-    round0 = {**cfg, "std_floor": 0.0}
+    round0 = changed(cfg, std_floor=0.0)
     rec = stages.train(root, round0, profile, "pierflow", expert_rec, log, tag, _select_on(cfg, tag))
     records = {"driver-train-pierflow-broad": rec,
                "driver-pack-pierflow-broad": pack(root, round0, "pierflow", rec, log, tag)}
@@ -132,18 +131,15 @@ def relabelled(root, cfg, profile, driver_rec, log) -> dict:
             "solver": "fatrop", "perturb": 0.0, "protocol": cfg["protocol"], "family": cfg["family"]}
     step = Step(root, "dagger-broad", conf)
     out = step.dir / "dataset.npz"
-    step.command = (f"python -m pierflow dagger --driver {ck} --controller {DRIVER} --rollouts {cfg['dagger']} "
-                    f"--workers {cfg['workers']} --seed {cfg['dagger_seed']} --perturb 0 --protocol {cfg['protocol']} "
-                    f"--family {cfg['family']} --out {out}")
+    step.argv = ["dagger", "--driver", ck, "--controller", DRIVER, "--rollouts", cfg["dagger"], "--workers", cfg["workers"],
+                 "--seed", cfg["dagger_seed"], "--solver", "fatrop", "--perturb", 0, "--protocol", cfg["protocol"],
+                 "--family", cfg["family"], "--out", out, "--no-progress"]
 
     def work(step):
-        from ..eval.dagger import collect
-        ds = collect(cfg["dagger"], out, ck, controller=DRIVER, workers=cfg["workers"], seed=cfg["dagger_seed"],
-                     perturb_prob=0.0,
-                     command=f"pierflow reproduce --profile {profile}", protocol=cfg["protocol"],
-                     family=cfg["family"], progress=False)
-        log(f"dagger: {ds.summary()}; the driver's outcomes {ds.meta['outcomes']}")
-        return {"dataset": str(out), "samples": len(ds), "episodes": ds.n_episodes, "outcomes": ds.meta["outcomes"]}
+        from ..expert.dataset import load
+        step.call()
+        outcomes = load(out).meta["outcomes"]
+        return {**stages.dataset_outputs(out), "outcomes": outcomes}
 
     return run_step(step, work, log, need_files=True)
 
@@ -159,13 +155,11 @@ def joined(root, name: str, recs: dict, log, mixed: bool = False) -> dict:
     parts = [r["outputs"]["dataset"] for r in recs.values()]
     step = joined_step(root, name, {role: r["hash"] for role, r in recs.items()})
     out = step.dir / "dataset.npz"
-    step.command = f"python -m pierflow merge {' '.join(parts)}{' --mixed' if mixed else ''} --out {out}"
+    step.argv = ["merge", *parts, *(["--mixed"] if mixed else []), "--out", out]
 
     def work(step):
-        from ..expert.collect import merge
-        ds = merge(parts, out, command=step.command, mixed=mixed)
-        log(f"{name}: {ds.summary()}")
-        return {"dataset": str(out), "samples": len(ds), "episodes": ds.n_episodes}
+        step.call()
+        return stages.dataset_outputs(out)
 
     return run_step(step, work, log, need_files=True)
 
@@ -181,7 +175,7 @@ def mixed(root, cfg, profile, broad_rec, log) -> tuple[dict, dict]:
 
 def _paper_cfg(cfg) -> dict:
     """The settings of the paper's collect step beside the broad one: ``paper_rollouts`` on its family."""
-    return {**cfg, "family": "paper", "rollouts": cfg["paper_rollouts"]}
+    return changed(cfg, family="paper", rollouts=cfg["paper_rollouts"])
 
 
 def shipped_model(name: str):
@@ -205,17 +199,12 @@ def rows(root, cfg, models: dict, log) -> dict:
 def table(root, fam_rows: dict, log) -> dict:
     """The generalisation table: the rows of each family joined (``pierflow.eval.generalisation``)."""
     step = Step(root, "generalisation", {"rows": {f: {n: r["hash"] for n, r in rs.items()} for f, rs in fam_rows.items()}})
-    rows = " ".join(f"--rows {f}={r['outputs']['results']}" for f, rs in fam_rows.items() for r in rs.values())
-    step.command = (f"python -m pierflow generalisation {rows} --out {step.dir}/generalisation.json "
-                    f"--md {step.dir}/generalisation.md --figure {step.dir}/generalisation.png")
+    paths, opts = stages._table_outputs(step, "generalisation", "generalisation.png")
+    step.argv = ["generalisation", *(a for f, rs in fam_rows.items() for r in rs.values()
+                                     for a in ("--rows", f"{f}={r['outputs']['results']}")), *opts]
 
     def work(step):
-        from ..viz.outputs import generalisation_table
-        paths = {"results": step.dir / "generalisation.json", "table": step.dir / "generalisation.md",
-                 "figure": step.dir / "generalisation.png"}
-        files = {f: [r["outputs"]["results"] for r in rs.values()] for f, rs in fam_rows.items()}
-        generalisation_table(files, paths["results"], paths["table"], paths["figure"], log=log)
-        return {k: str(v) for k, v in paths.items()}
+        return stages._written(step, paths)
 
     return run_step(step, work, log)
 

@@ -13,6 +13,7 @@ from pathlib import Path
 from ..config import RESULTS_DIR, quick_or
 from ..eval.bench import BenchError
 from ..eval.confirmation import SHIPPED, TABLES, range_block, write_rows
+from .profiles import changed
 
 
 def table_controllers(table: str) -> list[str]:
@@ -32,7 +33,7 @@ def rows(root, cfg: dict, table: str, models: dict, log, count: int | None = Non
     out: dict = {}
     for column in TABLES[table]:
         rng = range_block(column, count)
-        here = dict(cfg, episodes=rng["count"], eval_seed=rng["start"])
+        here = changed(cfg, episodes=rng["count"], eval_seed=rng["start"])
         out[column] = {}
         for name in table_controllers(table):
             model = models.get(stages.CHECKPOINT_OF.get(name)) or broad.shipped_model(name)
@@ -46,7 +47,7 @@ def score(table: str, out=SHIPPED, root=None, workers: int = 2, count: int | Non
     """``python -m pierflow confirm``: ``table``'s rows on its confirmation ranges, with the shipped
     checkpoints unless ``models`` (``{kind: (checkpoint, hash)}``) names others."""
     from . import PROFILES
-    cfg = dict(PROFILES["full"], workers=workers)
+    cfg = changed(PROFILES["full"], workers=workers)
     root = Path(root) if root else RESULTS_DIR / "reproduce"
     doc = write_rows(out, table, rows(root, cfg, table, models or {}, log, count), count)
     log(f"wrote {out} ({table}: {', '.join(f'{c} {r}' for c, r in doc['ranges'].items())})")
@@ -59,13 +60,14 @@ def step(root, cfg: dict, table: str, models: dict, log) -> tuple[dict, dict]:
     from .steps import Step, run_step
     recs = rows(root, cfg, table, models, log)
     st = Step(root, f"confirmation-{table}", {"rows": {c: {n: r["hash"] for n, r in rs.items()} for c, rs in recs.items()}})
-    flags = "".join(f" --checkpoint {kind}={ckpt}" for kind, (ckpt, _) in sorted(models.items()))
-    st.command = (f"python -m pierflow confirm --table {table} --workers {cfg['workers']}{flags} "
-                  f"--out {st.dir}/confirmation.json")
+    out = st.dir / "confirmation.json"
+    st.argv = ["confirm", "--table", table, "--workers", cfg["workers"], "--root", root,
+               *(a for kind, (ckpt, h) in sorted(models.items()) for a in ("--checkpoint", f"{kind}={ckpt}",
+                                                                           "--model-hash", f"{kind}={h}")),
+               "--out", out]
 
     def work(st):
-        out = st.dir / "confirmation.json"
-        write_rows(out, table, recs)
+        st.call()        # the rows are built above: the command finds them done and joins them
         return {"results": str(out)}
 
     return recs, run_step(st, work, log)
@@ -80,6 +82,9 @@ def add_cli(sub) -> None:
     p.add_argument("--out", default=str(SHIPPED), help="the confirmation document (its other table is kept)")
     p.add_argument("--checkpoint", action="append", default=[], metavar="KIND=PREFIX",
                    help="a model kind's weights instead of the shipped ones (pierflow, bc, ddpm, pierflow-broad, ...)")
+    p.add_argument("--model-hash", action="append", default=[], metavar="KIND=HASH",
+                   help="the hash that names a --checkpoint's weights in the step folders (default: the SHA-256 "
+                        "of its weights; reproduce gives the hash of the step that made them)")
     p.add_argument("--episodes", type=int, default=quick_or(None, 4),
                    help="only the first N cases of each range (a check of the code, not a confirmation)")
     p.set_defaults(func=_cli)
@@ -88,16 +93,25 @@ def add_cli(sub) -> None:
 def _cli(args: argparse.Namespace) -> int:
     if args.episodes is not None and Path(args.out).resolve() == SHIPPED.resolve():
         raise BenchError("confirm --episodes N scores part of the ranges: give --out elsewhere, not the shipped file")
+    hashes = dict(_pair(item, "--model-hash", "KIND=HASH") for item in args.model_hash)
     models = {}
     for item in args.checkpoint:
-        kind, sep, prefix = item.partition("=")
-        if not sep or not kind or not prefix:
-            raise BenchError(f"--checkpoint {item!r}: write KIND=PREFIX, e.g. pierflow=results/run/pierflow")
+        kind, prefix = _pair(item, "--checkpoint", "KIND=PREFIX, e.g. pierflow=results/run/pierflow")
         from .stages import shipped_hash
-        models[kind] = (prefix, _weights_hash(prefix) or shipped_hash(kind))
+        own = _weights_hash(prefix)
+        models[kind] = (prefix, hashes.pop(kind, None) or own or shipped_hash(kind))
+    if hashes:
+        raise BenchError(f"--model-hash {', '.join(hashes)}: no --checkpoint for that kind")
     for table in (TABLES if args.table == "all" else (args.table,)):
         score(table, args.out, args.root, args.workers, args.episodes, models)
     return 0
+
+
+def _pair(item: str, option: str, form: str) -> tuple[str, str]:
+    key, sep, value = item.partition("=")
+    if not sep or not key or not value:
+        raise BenchError(f"{option} {item!r}: write {form}")
+    return key, value
 
 
 def _weights_hash(prefix) -> str | None:

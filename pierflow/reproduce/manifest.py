@@ -106,7 +106,8 @@ def ship(records: dict, profile: str, settings: dict, data_dir: Path = DATA_DIR,
         steps.append({"step": name, "hash": rec["hash"], "command": _relative_command(rec.get("command", "")),
                       "wall_s": rec["wall_s"], "finished": rec["finished"], "machine": rec.get("machine"),
                       "files": files})
-    doc = {"version": 1, "profile": profile, "settings": settings, "total_wall_s": round(total, 1),
+    from .profiles import as_dict
+    doc = {"version": 1, "profile": profile, "settings": as_dict(settings), "total_wall_s": round(total, 1),
            "total_wall_h": round(total / 3600, 3), "steps": steps,
            "command": command or f"python -m pierflow reproduce --profile {profile} --ship"}
     out = Path(data_dir) / "results" / f"reproduce_{profile}.json"

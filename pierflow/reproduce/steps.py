@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import shlex
 import time
 from pathlib import Path
 
@@ -28,19 +30,50 @@ def digest(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:12]
 
 
+def command_of(argv) -> str:
+    """The shell line of ``python -m pierflow ARGV``."""
+    return "python -m pierflow " + shlex.join(str(a) for a in argv)
+
+
+def run_command(argv) -> None:
+    """``python -m pierflow ARGV`` in this process, from the repository root (where the recorded
+    commands run from): the same parse and dispatch as the command line (``cli.run``)."""
+    from ..cli import run
+    from ..config import REPO_DIR
+    here = os.getcwd()
+    try:
+        os.chdir(REPO_DIR)
+        rc = run([str(a) for a in argv])
+    except SystemExit as exc:            # argparse refused the line: a step built a command that cannot run
+        raise ReproduceError(f"{command_of(argv)}: not a valid command (exit {exc.code})") from None
+    finally:
+        os.chdir(here)
+    if rc:
+        raise ReproduceError(f"{command_of(argv)} exited with status {rc}")
+
+
 class Step:
     """One content-addressed step: ``root/<name>-<hash>/`` with ``step.json`` once complete.
 
-    ``command`` is the stand-alone command that does the same work (recorded, not run).
+    ``argv`` is the ``python -m pierflow`` command that does the step's work (``call``); ``command``
+    is its shell line, recorded in the step's record and the manifest.
     """
 
-    def __init__(self, root: Path, name: str, config: dict, command: str = ""):
+    def __init__(self, root: Path, name: str, config: dict, argv=None):
         self.name = name
         self.config = dict(config, pipeline_version=PIPELINE_VERSION)
         self.hash = digest({"step": name, **self.config})
         self.dir = Path(root) / f"{name}-{self.hash}"
         self.marker = self.dir / "step.json"
-        self.command = command
+        self.argv = [str(a) for a in argv] if argv else []
+
+    @property
+    def command(self) -> str:
+        return command_of(self.argv) if self.argv else ""
+
+    def call(self, argv=None) -> None:
+        """Run the step's command (``run_command``), or ``argv``: a part of it (one block of cases)."""
+        run_command(argv or self.argv)
 
     @property
     def done(self) -> bool:
