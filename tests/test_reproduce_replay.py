@@ -40,6 +40,11 @@ def _same(kind: str, a: Path, b: Path) -> bool:
     return b.stat().st_size > 0  # a table, figure or scene drawn from the JSON above (it prints the timings)
 
 
+# the broad profile at its smallest, with the paper's rollouts and a DAgger round (as tests/test_dagger.py)
+TINY_BROAD = {"epochs": 1, "select": "val", "closed_loop_every": 0, "closed_loop_cases": 0, "patience": 0, "episodes": 2,
+              "controllers": ["goal", "pierflow-broad"], "rollouts": 2, "paper_rollouts": 2, "dagger": 2}
+
+
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     from pierflow import reproduce
@@ -47,20 +52,34 @@ def quick_run(tmp_path_factory):
     return root, reproduce.run("quick", root=root, overrides=TINY, log=lambda *a: None)
 
 
-def test_every_recorded_command_replays_to_the_same_outputs(quick_run, tmp_path):
-    root, records = quick_run
-    assert {"collect", "dataset-info", "train-pierflow", "bench-cbf", "latency", "table", "ablate", "deploy"} <= set(records)
+def _replay(root: Path, records: dict, into: Path) -> None:
+    """Each record's command run again with its outputs under ``into``; every file it recorded is the same."""
     for name, rec in records.items():
         argv = shlex.split(rec["command"])
         assert argv[:3] == ["python", "-m", "pierflow"], name
-        folder, again = str(root / f"{name}-{rec['hash']}"), tmp_path / f"{name}-{rec['hash']}"
-        again.mkdir()
+        folder, again = str(root / f"{rec['step']}-{rec['hash']}"), into / f"{rec['step']}-{rec['hash']}"
+        again.mkdir(exist_ok=True)      # a step may hold two roles (the DAgger driver is a model of the profile)
         argv = [a.replace(folder, str(again)) for a in argv[3:]]       # its outputs elsewhere, its inputs as they were
         assert main(argv) == 0, rec["command"]
         for key, info in rec["files"].items():
             a = Path(info["path"])
             b = again / a.relative_to(folder)
             assert b.is_file() and _same(key, a, b), f"{name}: {key} ({a.name}) differs when replayed"
+
+
+def test_every_recorded_command_of_the_quick_profile_replays_to_the_same_outputs(quick_run, tmp_path):
+    root, records = quick_run
+    assert {"collect", "dataset-info", "train-pierflow", "bench-cbf", "latency", "table", "ablate", "deploy"} <= set(records)
+    _replay(root, records, tmp_path)
+
+
+def test_every_recorded_command_of_the_broad_profile_replays_to_the_same_outputs(tmp_path):
+    """The broad profile's own steps too: the joined datasets (merge), the DAgger round, the packed
+    weights and the generalisation table."""
+    from pierflow import reproduce
+    records = reproduce.run("broad", root=tmp_path / "run", overrides=TINY_BROAD, log=lambda *a: None)
+    assert {"mixed-broad", "dagger-broad", "aggregate-broad", "pack-pierflow-broad", "generalisation"} <= set(records)
+    _replay(tmp_path / "run", records, tmp_path)
 
 
 def test_the_recorded_command_is_the_argv_the_step_ran(quick_run):

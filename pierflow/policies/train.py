@@ -1,6 +1,8 @@
 """The generic trainer: every model kind of ``networks.MODEL_KINDS`` trains through it.
 
-``python -m pierflow train --model {pierflow,pierflow-action-only,bc,ddpm} --data PATH --out PATH``
+``python -m pierflow train --model {pierflow,pierflow-action-only,bc,ddpm} --data PATH --out PATH``,
+or ``train(kind, data, out, cfg)`` with a ``TrainConfig`` (``train_config.py``: the options, their
+command line and the record the checkpoint keeps of them).
 
 What it does, the same for every kind (so the comparison of Table II is fair):
 
@@ -196,29 +198,21 @@ def _fmt(terms: dict) -> str:
 # ----------------------------------------------------------------------------------------
 @dataclass
 class Run:
-    """Everything one training run is (what the checkpoint JSON records of it)."""
+    """One training run: its config and what the run resolves of it (device, selection, the epochs a
+    time budget fixes, the data's val range) and finds out (the dataset, its split)."""
 
     kind: str
-    epochs: int
-    batch_size: int
-    lr: float
-    seed: int
+    cfg: TrainConfig
     device: torch.device
+    epochs: int                      # the planned epochs (``time_budget_min`` may fix another number)
+    select: str = "val"
+    val_family: str | None = None    # the closed loop's val range(s): named (``--closed-loop-family``), else the data's
+    command: str | None = None
     source: str = ""
     dhash: str = ""
     fingerprint: dict | None = None
     n_train: int = 0
     n_val: int = 0
-    max_batches: int | None = None
-    command: str | None = None
-    select: str = "val"
-    closed_loop_every: int = 0
-    closed_loop_cases: int = 0
-    patience: int | None = None
-    ema: float = 0.0
-    val_family: str | None = None    # the closed loop's val range(s): named (``--closed-loop-family``), else the data's
-    std_floor: float = STD_FLOOR     # the normaliser's unit-scale floor (``fit_normalizer``)
-    config: dict | None = None       # ``asdict`` of the run's ``TrainConfig`` (the checkpoint's record of it)
 
 
 @dataclass
@@ -247,9 +241,9 @@ def _prepare(run: Run, data_path, model_kwargs, init_from, log):
     run.n_train, run.n_val = len(train_idx), len(val_idx)
     obs_all = np.asarray(ds.obs, dtype=np.float32)
     act_all = np.asarray(ds.actions, dtype=np.float32)
-    torch.manual_seed(run.seed)
+    torch.manual_seed(run.cfg.seed)
     model = build_model(run.kind, **(model_kwargs or {}))
-    fit_normalizer(model.net.normalizer, obs_all[train_idx], run.std_floor)   # statistics of the training split only
+    fit_normalizer(model.net.normalizer, obs_all[train_idx], run.cfg.std_floor)   # statistics of the training split only
     previous = _warm_start(model, run, init_from, log) if init_from is not None else None
     model.to(run.device).train()
     dev = run.device
@@ -285,12 +279,12 @@ def _resume(run: Run, out, model, opt, average, log) -> Progress:
     if state.get("kind") != run.kind or state.get("dataset_hash") != run.dhash:
         raise TrainError(f"--resume: the resume state beside {out} is for {state.get('kind')!r} on "
                          "another dataset; start without --resume")
-    if float(state.get("std_floor", STD_FLOOR)) != run.std_floor:
+    if float(state.get("std_floor", STD_FLOOR)) != run.cfg.std_floor:
         raise TrainError(f"--resume: the resume state beside {out} was trained with --std-floor "
-                         f"{state.get('std_floor', STD_FLOOR):g}, not {run.std_floor:g}; start without --resume")
-    if float(state.get("ema", 0.0)) != run.ema:
+                         f"{state.get('std_floor', STD_FLOOR):g}, not {run.cfg.std_floor:g}; start without --resume")
+    if float(state.get("ema", 0.0)) != run.cfg.ema:
         raise TrainError(f"--resume: the resume state beside {out} was trained with --ema {state.get('ema', 0.0):g}, "
-                         f"not {run.ema:g}; start without --resume")
+                         f"not {run.cfg.ema:g}; start without --resume")
     prog = Progress(history=state["history"], start_epoch=state["epoch"], step=int(state.get("step", 0)),
                     best_score=tuple(state.get("best_score") or (state["best_val"],)),
                     best_epoch=state["best_epoch"], elapsed_before=state.get("wall_s", 0.0))
@@ -303,20 +297,20 @@ def _run_epoch(run: Run, model, opt, tr_obs, tr_act, epoch: int, prog: Progress,
     """One pass over the training split (seeded batches and model noise): mean loss terms, lr."""
     from ..progress import bar as progress_bar
     from ..progress import on_terminal
-    cur_lr = lr_at(epoch, run.epochs, run.lr)
+    cur_lr = lr_at(epoch, run.epochs, run.cfg.lr)
     for g in opt.param_groups:
         g["lr"] = cur_lr
-    gen = torch.Generator().manual_seed(run.seed * 100_003 + epoch)
-    torch.manual_seed(run.seed * 1_000_003 + epoch)       # the model's own noise (z_0, tau, ...)
+    gen = torch.Generator().manual_seed(run.cfg.seed * 100_003 + epoch)
+    torch.manual_seed(run.cfg.seed * 1_000_003 + epoch)       # the model's own noise (z_0, tau, ...)
     n_tr = tr_obs.shape[0]
-    per_epoch = math.ceil(n_tr / run.batch_size)
-    if run.max_batches:
-        per_epoch = min(per_epoch, int(run.max_batches))
+    per_epoch = math.ceil(n_tr / run.cfg.batch_size)
+    if run.cfg.max_batches:
+        per_epoch = min(per_epoch, int(run.cfg.max_batches))
     acc: dict = {}
     seen = 0
     bar = progress_bar(per_epoch, f"{run.kind} epoch {epoch + 1}/{run.epochs}", "batch",
                        enabled=progress and on_terminal())
-    for b, idx in enumerate(_batches(n_tr, run.batch_size, gen)):
+    for b, idx in enumerate(_batches(n_tr, run.cfg.batch_size, gen)):
         if b >= per_epoch:
             break
         idx = idx.to(run.device)
@@ -347,8 +341,8 @@ def _validate(run: Run, model, va_obs, va_act, epoch: int) -> dict:
     terms = evaluate(model, va_obs, va_act)
     terms.update(selection.x0_errors(model, va_obs, va_act))
     last = epoch + 1 == run.epochs
-    if run.closed_loop_every and ((epoch + 1) % run.closed_loop_every == 0 or last):
-        terms.update(selection.closed_loop(model, run.closed_loop_cases, family=run.val_family))
+    if run.cfg.closed_loop_every and ((epoch + 1) % run.cfg.closed_loop_every == 0 or last):
+        terms.update(selection.closed_loop(model, run.cfg.closed_loop_cases, family=run.val_family))
     return terms
 
 
@@ -387,11 +381,8 @@ def _finish(run: Run, out, prog: Progress, wall: float, previous, keep_resume: b
 def _run_of(kind: str, cfg: TrainConfig, command: str | None) -> Run:
     """The run that ``cfg`` describes for ``kind`` (its selection resolved, its device found)."""
     cfg.check(kind)
-    return Run(kind, cfg.epochs, cfg.batch_size, cfg.lr, cfg.seed, resolve_device(cfg.device),
-               max_batches=cfg.max_batches, command=command, select=cfg.selection(kind),
-               closed_loop_every=int(cfg.closed_loop_every or 0), closed_loop_cases=int(cfg.closed_loop_cases),
-               patience=cfg.patience, ema=float(cfg.ema or 0.0), val_family=cfg.closed_loop_family,
-               std_floor=float(cfg.std_floor), config=dataclasses.asdict(cfg))
+    return Run(kind, cfg, resolve_device(cfg.device), cfg.epochs, select=cfg.selection(kind),
+               val_family=cfg.closed_loop_family, command=command)
 
 
 def train(kind: str, data_path, out, cfg: TrainConfig | None = None, *, resume: bool = False, log=print,
@@ -425,12 +416,12 @@ def train(kind: str, data_path, out, cfg: TrainConfig | None = None, *, resume: 
     t_start = time.perf_counter()
     model, (tr_obs, tr_act, va_obs, va_act), previous = _prepare(run, data_path, model_kwargs, cfg.init_from, log)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    average = ema_mod.WeightAverage(model, run.ema) if run.ema else None
+    average = ema_mod.WeightAverage(model, run.cfg.ema) if run.cfg.ema else None
     prog = _resume(run, out, model, opt, average, log) if resume else Progress()
     n_par = count_parameters(model)
     log(f"training {kind} ({n_par:,} parameters) on {run.device}: {run.n_train:,} train / {run.n_val:,} val "
         f"samples from {run.source}, {cfg.epochs} epochs, batch {cfg.batch_size}, lr {cfg.lr:g}, seed {cfg.seed}, "
-        f"selection by {run.select}" + (f", weight average {run.ema:g}" if average else ""))
+        f"selection by {run.select}" + (f", weight average {run.cfg.ema:g}" if average else ""))
     epoch = prog.start_epoch
     while epoch < run.epochs:
         t0 = time.perf_counter()
@@ -452,12 +443,12 @@ def train(kind: str, data_path, out, cfg: TrainConfig | None = None, *, resume: 
                                        "epochs": run.epochs, "best_val": prog.best_score[0],
                                        "best_score": list(prog.best_score), "best_epoch": prog.best_epoch,
                                        "history": prog.history, "wall_s": wall, "step": prog.step,
-                                       "ema": run.ema, "std_floor": run.std_floor}, average)
+                                       "ema": run.cfg.ema, "std_floor": run.cfg.std_floor}, average)
         log(f"epoch {epoch + 1}/{run.epochs} ({secs:.1f} s): train {_fmt(tr_terms)} | val {_fmt(va_terms)}"
             + ("  * best" if improved else ""))
         epoch += 1
-        if run.patience and prog.best_epoch > 0 and epoch - prog.best_epoch >= run.patience:
-            log(f"no better {run.select} score for {run.patience} epochs: stopping at epoch {epoch}")
+        if run.cfg.patience and prog.best_epoch > 0 and epoch - prog.best_epoch >= run.cfg.patience:
+            log(f"no better {run.select} score for {run.cfg.patience} epochs: stopping at epoch {epoch}")
             break
     if prog.start_epoch >= run.epochs:
         log(f"nothing to do: {prog.start_epoch} of {run.epochs} epochs already trained")
@@ -519,14 +510,14 @@ def _extra(run: Run, prog: Progress, wall: float) -> dict:
                         "n_train": run.n_train, "n_val": run.n_val,
                         "split": {"by": "episode", "val_frac": VAL_FRAC, "seed": SPLIT_SEED}},
             "normalization": {"source": "training split", "n": run.n_train,
-                              **({"std_floor": run.std_floor} if run.std_floor != STD_FLOOR else {})},
+                              **({"std_floor": run.cfg.std_floor} if run.cfg.std_floor != STD_FLOOR else {})},
             "training": {"kind": run.kind, "epochs_done": len(history), "epochs_planned": run.epochs,
-                         "best_epoch": prog.best_epoch, "batch_size": run.batch_size, "lr": run.lr,
+                         "best_epoch": prog.best_epoch, "batch_size": run.cfg.batch_size, "lr": run.cfg.lr,
                          "lr_schedule": f"cosine to {LR_FLOOR:g} x lr", "optimizer": "Adam",
-                         **({"weight_average": {"decay": run.ema, "warmup": "(1 + n) / (10 + n)"}} if run.ema else {}),
-                         "seed": run.seed, "device": str(run.device), "max_batches": run.max_batches,
-                         "selection": {"by": run.select, "closed_loop_every": run.closed_loop_every,
-                                       "closed_loop_cases": run.closed_loop_cases, "patience": run.patience,
+                         **({"weight_average": {"decay": run.cfg.ema, "warmup": "(1 + n) / (10 + n)"}} if run.cfg.ema else {}),
+                         "seed": run.cfg.seed, "device": str(run.device), "max_batches": run.cfg.max_batches,
+                         "selection": {"by": run.select, "closed_loop_every": run.cfg.closed_loop_every,
+                                       "closed_loop_cases": run.cfg.closed_loop_cases, "patience": run.cfg.patience,
                                        **({"closed_loop_family": run.val_family} if run.val_family != "val" else {})},
                          "wall_s": round(wall, 2),
                          "seconds_per_epoch": round(float(np.mean([h["seconds"] for h in history])), 2),
@@ -537,7 +528,7 @@ def _extra(run: Run, prog: Progress, wall: float) -> dict:
                                       **{k: v for k, v in h["val"].items() if k.startswith(("cl_", "x0_t"))}}
                                      for h in history],
                          "command": run.command or " ".join(["python -m pierflow"] + sys.argv[1:]),
-                         "config": run.config}}
+                         "config": dataclasses.asdict(run.cfg)}}
 
 
 # ----------------------------------------------------------------------------------------

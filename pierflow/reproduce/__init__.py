@@ -8,8 +8,11 @@ controller side by side (int8 default and float32 torch) -> Table II -> a report
 then copies the outputs into ``data/`` with the manifest ``data/results/reproduce_full.json``
 (``manifest.py``).
 
-Each step's output lives in ``results/reproduce/<step>-<hash>/``; the hash digests the step's
-configuration and the hashes of the steps it consumes.  A rerun skips complete steps, resumes
+Each step is one ``python -m pierflow`` command: its stage builds the argument list, the work runs
+it in this process (``steps.run_command``, the command line's own parse and dispatch) and the step
+records it, so the recorded command is the call that made the outputs.  Each step's output lives in
+``results/reproduce/<step>-<hash>/``; the hash digests the step's configuration and the hashes of
+the steps it consumes.  A rerun skips complete steps, resumes
 interrupted ones, and a changed setting rebuilds only what depends on it.  Nothing under
 ``data/`` is read or written except by ``--ship``.
 
@@ -18,7 +21,8 @@ Profiles.  ``reference`` (the default of ``make reproduce``) evaluates the shipp
 trained: a demonstration, not a result); ``full`` is the paper's scale (2000 expert rollouts,
 2000 evaluation episodes); ``broad`` (``--family broad``, ``broad.py``) trains PIER-Flow and BC on
 the broad family and runs every controller on both families, with its own manifest
-``data/results/reproduce_broad.json``.  ``--set key=value`` overrides one setting of a profile.
+``data/results/reproduce_broad.json``.  A profile is a dataclass (``profiles.py``); ``--set key=value``
+overrides one setting, its value read as that setting's type.
 ``--restore STEP`` seeds a step from the shipped manifest (its record and its shipped files,
 ``manifest.restore``) so that a run reuses it: the broad rows are made again with the shipped broad
 models that way (``--restore train-pierflow-broad --restore pack-pierflow-broad`` ...) instead of

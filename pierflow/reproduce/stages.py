@@ -3,8 +3,9 @@
 collect -> dataset-info -> train-<model> -> bench-<controller> (one step per Table II row, so a
 row is not rebuilt with a model it does not drive) -> ablate -> deploy -> latency (one run per
 backend, every controller side by side) -> table (the rows and the latency joined into
-``benchmark.json``).  Every stage returns its step record; the trained ones
-also return ``(checkpoint, step hash)`` for the stages that consume them.
+``benchmark.json``).  Each stage sets its step's ``argv`` (a ``python -m pierflow`` command) and its
+work runs it (``Step.call``); every stage returns its step record, and the trained ones also
+return ``(checkpoint, step hash)`` for the stages that consume them.
 """
 from __future__ import annotations
 
