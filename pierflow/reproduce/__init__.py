@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
 import time
 from pathlib import Path
 
@@ -107,12 +106,12 @@ def _bench_shipped(root, cfg, log) -> dict:
     return run_step(step, work, log)
 
 
-def _trained(root, cfg, profile, data_rec, log, only=None) -> tuple[dict, dict]:
+def _trained(root, cfg, data_rec, log, only=None) -> tuple[dict, dict]:
     """Each model trained, then (unless ``only == "train"``) the Table II rows it drives."""
     records, models = {}, {}
     names = list(cfg["controllers"])
     for kind in MODELS:
-        rec = stages.train(root, cfg, profile, kind, data_rec, log)
+        rec = stages.train(root, cfg, kind, data_rec, log)
         records[rec["step"]] = rec
         models[kind] = (rec["outputs"]["checkpoint"], rec["hash"])
         for name in (n for n in names if stages.CHECKPOINT_OF.get(n) == kind and only != "train"):
@@ -160,7 +159,7 @@ def run(profile: str = DEFAULT_PROFILE, root=None, overrides: dict | None = None
             raise ReproduceError("--ship ships a run that trains its models: use --profile full")
         records = {"bench": _bench_shipped(root, cfg, log)}
         return _report(root, profile, cfg, records, time.perf_counter() - t_all, log)
-    records = broad.run(root, cfg, profile, log, only) if profile == "broad" else _paper_run(root, cfg, profile, log, only)
+    records = broad.run(root, cfg, log, only) if profile == "broad" else _paper_run(root, cfg, log, only)
     out = _report(root, profile, cfg, records, time.perf_counter() - t_all, log)
     if ship:
         from .manifest import ship as do_ship
@@ -168,12 +167,12 @@ def run(profile: str = DEFAULT_PROFILE, root=None, overrides: dict | None = None
     return out
 
 
-def _paper_run(root, cfg, profile, log, only=None) -> dict:
+def _paper_run(root, cfg, log, only=None) -> dict:
     """The steps of the paper's profiles (``quick``, ``full``): ``{step: record}``."""
     records: dict = {}
-    records["collect"], _ = stages.collect(root, cfg, profile, log, need_files=stages.untrained(root, cfg, MODELS))
+    records["collect"], _ = stages.collect(root, cfg, log, need_files=stages.untrained(root, cfg, MODELS))
     records["dataset-info"] = stages.dataset_info(root, records["collect"], log)
-    trained, models = _trained(root, cfg, profile, records["collect"], log, only)
+    trained, models = _trained(root, cfg, records["collect"], log, only)
     records.update(trained)
     if only != "train":
         rows = {n[len("bench-"):]: r for n, r in trained.items() if n.startswith("bench-")}
@@ -302,9 +301,9 @@ def _profile(profile: str, family: str | None) -> str:
 
 def _command(args, profile: str) -> str:
     """The reproduce command line of ``args``, as the manifest records it."""
-    parts = ["python -m pierflow reproduce", f"--profile {profile}", *(f"--set {shlex.quote(s)}" for s in args.set or ()),
-             *(f"--restore {r}" for r in args.restore)]
-    return " ".join(parts + (["--ship"] if args.ship else []))
+    from .steps import command_of
+    return command_of(["reproduce", "--profile", profile, *(a for s in args.set or () for a in ("--set", s)),
+                       *(a for r in args.restore for a in ("--restore", r)), *(["--ship"] if args.ship else [])])
 
 
 def _cli(args) -> int:

@@ -61,13 +61,13 @@ def settings(full, table_rows) -> BroadProfile:
                         select_on="broad-val", std_floor=0.0, confirm=True)
 
 
-def trained(root, cfg, profile, data_rec, log, tag: str = "") -> tuple[dict, dict]:
+def trained(root, cfg, data_rec, log, tag: str = "") -> tuple[dict, dict]:
     """The broad models, each trained then packed: ``({role: record}, {"<kind>-broad": (checkpoint, hash)})``;
     the roles ``train-<kind>-broad`` and ``pack-<kind>-broad`` are what ``--ship`` copies."""
     select_on = _select_on(cfg, tag)
     records, models = {}, {}
     for kind in MODELS:
-        rec = stages.train(root, cfg, profile, kind, data_rec, log, tag, select_on)
+        rec = stages.train(root, cfg, kind, data_rec, log, tag, select_on)
         records[f"train-{kind}-broad"] = rec
         packed = pack(root, cfg, kind, rec, log, tag)
         records[f"pack-{kind}-broad"] = packed
@@ -109,21 +109,21 @@ def pack(root, cfg, kind: str, train_rec: dict, log, tag: str = "") -> dict:
     return run_step(step, work, log)
 
 
-def dagger(root, cfg, profile, expert_rec, log, tag: str = "") -> tuple[dict, dict]:
+def dagger(root, cfg, expert_rec, log, tag: str = "") -> tuple[dict, dict]:
     """One round of DAgger: ``({role: record}, the aggregate's record)``.  Round 0 is the PIER-Flow of
     the expert's episodes (``tag``: ``-mixed`` for the union with the paper's), trained and packed as
     shipped (without ``std_floor``); it drives, the expert labels (``relabelled``)."""
     round0 = changed(cfg, std_floor=0.0)
-    rec = stages.train(root, round0, profile, "pierflow", expert_rec, log, tag, _select_on(cfg, tag))
+    rec = stages.train(root, round0, "pierflow", expert_rec, log, tag, _select_on(cfg, tag))
     records = {"driver-train-pierflow-broad": rec,
                "driver-pack-pierflow-broad": pack(root, round0, "pierflow", rec, log, tag)}
-    records["dagger-broad"] = relabelled(root, cfg, profile, records["driver-pack-pierflow-broad"], log)
+    records["dagger-broad"] = relabelled(root, cfg, records["driver-pack-pierflow-broad"], log)
     records["aggregate-broad"] = joined(root, "aggregate-broad", {"expert": expert_rec, "dagger": records["dagger-broad"]},
                                         log, mixed=bool(tag))
     return records, records["aggregate-broad"]
 
 
-def relabelled(root, cfg, profile, driver_rec, log) -> dict:
+def relabelled(root, cfg, driver_rec, log) -> dict:
     """``dagger-broad``: the driver's own episodes on broad-train block ``dagger_seed``, every state
     labelled by the expert (``python -m pierflow dagger``), without the collector's perturbations."""
     ck = driver_rec["outputs"]["checkpoint"]
@@ -164,10 +164,10 @@ def joined(root, name: str, recs: dict, log, mixed: bool = False) -> dict:
     return run_step(step, work, log, need_files=True)
 
 
-def mixed(root, cfg, profile, broad_rec, log) -> tuple[dict, dict]:
+def mixed(root, cfg, broad_rec, log) -> tuple[dict, dict]:
     """The paper's expert rollouts beside the broad ones: ``({role: record}, the union's record)``.
     The paper's data is the full profile's own ``collect`` step (the same hash for the same count)."""
-    records = {"collect": stages.collect(root, _paper_cfg(cfg), profile, log, need_files=True)[0]}
+    records = {"collect": stages.collect(root, _paper_cfg(cfg), log, need_files=True)[0]}
     records["mixed-broad"] = joined(root, "mixed-broad", {"broad": broad_rec, "paper": records["collect"]}, log,
                                     mixed=True)
     return records, records["mixed-broad"]
@@ -209,7 +209,7 @@ def table(root, fam_rows: dict, log) -> dict:
     return run_step(step, work, log)
 
 
-def run(root, cfg, profile, log, only=None) -> dict:
+def run(root, cfg, log, only=None) -> dict:
     """Every step of the profile (``only="train"``: up to the packed models); ``{step: record}``."""
     records, tag = {}, ""
     from ..policies.selection import val_ranges_problem
@@ -217,18 +217,18 @@ def run(root, cfg, profile, log, only=None) -> dict:
     if problem:
         raise ReproduceError(f"--set select_on={cfg['select_on']}: {problem}")
     need = bool(cfg["dagger"] or cfg["paper_rollouts"]) or stages.untrained(root, cfg, MODELS)
-    records["collect-broad"], _ = stages.collect(root, cfg, profile, log, need_files=need)
+    records["collect-broad"], _ = stages.collect(root, cfg, log, need_files=need)
     records["dataset-info-broad"] = stages.dataset_info(root, records["collect-broad"], log, suffix="-broad")
     data_rec = records["collect-broad"]
     if cfg["paper_rollouts"]:
-        round_recs, data_rec = mixed(root, cfg, profile, data_rec, log)
+        round_recs, data_rec = mixed(root, cfg, data_rec, log)
         records.update(round_recs)
         tag = MIXED_TAG
     if cfg["dagger"]:
-        round_recs, data_rec = dagger(root, cfg, profile, data_rec, log, tag)
+        round_recs, data_rec = dagger(root, cfg, data_rec, log, tag)
         records.update(round_recs)
         tag += DAGGER_TAG
-    train_recs, models = trained(root, cfg, profile, data_rec, log, tag)
+    train_recs, models = trained(root, cfg, data_rec, log, tag)
     records.update(train_recs)
     if only == "train":
         return records

@@ -90,7 +90,7 @@ def dataset_outputs(out) -> dict:
             "rejected": ds.meta.get("rejected") if isinstance(ds.meta, dict) else None}
 
 
-def collect(root, cfg, profile, log, need_files: bool = False) -> tuple[dict, Step]:
+def collect(root, cfg, log, need_files: bool = False) -> tuple[dict, Step]:
     """The expert dataset; ``need_files``: rebuilt when its record is there but the file is not
     (step folders are kept without their 43 MB dataset) and a training still has to read it."""
     step = collect_step(root, cfg)
@@ -150,7 +150,7 @@ def train_step(root, cfg, kind: str, data_hash: str, dataset, tag: str = "", sel
     return step
 
 
-def train(root, cfg, profile, kind: str, data_rec: dict, log, tag: str = "", select_on: str | None = None) -> dict:
+def train(root, cfg, kind: str, data_rec: dict, log, tag: str = "", select_on: str | None = None) -> dict:
     """One trained model on the collected dataset (``train_step``); a stopped training resumes."""
     step = train_step(root, cfg, kind, data_rec["hash"], data_rec["outputs"]["dataset"], tag, select_on)
     out = step.dir / kind
