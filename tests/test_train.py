@@ -98,6 +98,21 @@ def test_resume_continues_exactly(toy, tmp_path):
         train("pierflow", toy, tmp_path / "c", TrainConfig(epochs=1), resume=True, log=None, progress=False)
 
 
+def test_resume_if_any_continues_a_stopped_run_and_starts_a_new_one(toy, tmp_path, capsys):
+    """What a pipeline step runs: ``--resume-if-any`` resumes when the resume state is there, else starts."""
+    cfg = TrainConfig(epochs=2, batch_size=64, seed=1)
+    line = ["train", "--model", "bc", "--data", str(toy), *cfg.to_argv(), "--no-progress", "--resume-if-any"]
+    assert main([*line, "--out", str(tmp_path / "fresh")]) == 0
+    assert "resuming" not in capsys.readouterr().out
+    with pytest.raises(KeyboardInterrupt):
+        train("bc", toy, tmp_path / "stopped", cfg, log=_stop_after_first_epoch, progress=False)
+    assert main([*line, "--out", str(tmp_path / "stopped")]) == 0
+    assert "resuming bc from epoch 1" in capsys.readouterr().out
+    fresh, stopped = (json.loads((tmp_path / f"{n}.json").read_text())["training"] for n in ("fresh", "stopped"))
+    assert [h["val_total"] for h in stopped["history"]] == pytest.approx([h["val_total"] for h in fresh["history"]])
+    assert "--resume-if-any" in stopped["command"] and stopped["config"] == fresh["config"]
+
+
 @pytest.mark.parametrize("kind", ["bc", "ddpm"])
 def test_other_model_kinds_train_through_the_same_trainer(kind, toy, tmp_path):
     s = train(kind, toy, tmp_path / kind, TrainConfig(epochs=1, batch_size=128), log=None, progress=False)
