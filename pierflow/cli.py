@@ -37,24 +37,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def run(argv) -> int:
-    """Parse ``argv`` and run its command in this process; a ``PierflowError`` is raised, not printed
-    (``reproduce`` runs each step's recorded command this way)."""
+def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 1
-    rc = int(args.func(args) or 0)
-    if rc == 0:      # the markdown and figures asked for are drawn from the JSON just written
-        from .viz.outputs import after_command
-        after_command(args)
-    return rc
-
-
-def main(argv=None) -> int:
     try:
-        return run(argv)
+        rc = int(args.func(args) or 0)
+        if rc == 0:      # the markdown and figures asked for are drawn from the JSON just written
+            from .viz.outputs import after_command
+            after_command(args)
+        return rc
     except PierflowError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

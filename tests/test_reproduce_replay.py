@@ -90,3 +90,10 @@ def test_the_recorded_command_is_the_argv_the_step_ran(quick_run):
     argv = shlex.split(train["command"])[3:]
     assert command_of(argv) == train["command"]
     assert argv[:2] == ["train", "--model"] and "--batch-size" in argv and argv[argv.index("--batch-size") + 1] == "64"
+
+
+def test_a_step_runs_the_sub_commands_of_the_command_line():
+    """The steps parse their commands with the very registrations of ``python -m pierflow``."""
+    from pierflow.cli import CLI_MODULES
+    from pierflow.reproduce.steps import STEP_COMMANDS
+    assert set(STEP_COMMANDS) <= set(CLI_MODULES)

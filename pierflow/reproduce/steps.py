@@ -35,15 +35,35 @@ def command_of(argv) -> str:
     return "python -m pierflow " + shlex.join(str(a) for a in argv)
 
 
+# the modules whose sub-commands a step runs: the same ``add_cli`` registrations as the command line's
+# (``cli.CLI_MODULES``, which imports this package and so cannot be imported from it)
+STEP_COMMANDS = ("expert.collect", "expert.dataset", "policies.train", "policies.networks", "eval.latency",
+                 "eval.bench", "eval.dagger", "eval.ablate", "deploy.command", "viz.outputs", "reproduce.confirm")
+
+
+def _parser():
+    import argparse
+    import importlib
+    parser = argparse.ArgumentParser(prog="python -m pierflow")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in STEP_COMMANDS:
+        importlib.import_module(f"pierflow.{name}").add_cli(sub)
+    return parser
+
+
 def run_command(argv) -> None:
     """``python -m pierflow ARGV`` in this process, from the repository root (where the recorded
-    commands run from): the same parse and dispatch as the command line (``cli.run``)."""
-    from ..cli import run
+    commands run from): parsed by the sub-command's own parser, run by its own function, and its
+    markdown and figures drawn after it (``viz.outputs.after_command``), as the command line does."""
     from ..config import REPO_DIR
+    from ..viz.outputs import after_command
     here = os.getcwd()
     try:
         os.chdir(REPO_DIR)
-        rc = run([str(a) for a in argv])
+        args = _parser().parse_args([str(a) for a in argv])
+        rc = int(args.func(args) or 0)
+        if rc == 0:
+            after_command(args)
     except SystemExit as exc:            # argparse refused the line: a step built a command that cannot run
         raise ReproduceError(f"{command_of(argv)}: not a valid command (exit {exc.code})") from None
     finally:
