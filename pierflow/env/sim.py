@@ -231,7 +231,8 @@ class EpisodeResult:
     plans: list = field(default_factory=list)
 
     def row(self, controller: str) -> dict:
-        """The per-episode row of the results JSON (book/formats.md); ``filter`` only for a filtered controller."""
+        """The per-episode row of the results document (book/results_schema.md); ``filter`` only for a
+        filtered controller."""
         extra = {"filter": self.filter} if self.filter else {}
         return {"controller": controller, "scenario": self.scenario, "outcome": self.outcome,
                 "time_s": round(self.time_s, 4), "path_m": round(self.path_m, 4),

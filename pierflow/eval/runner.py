@@ -1,7 +1,8 @@
 """Running one controller's episodes: one episode loop, and where the episodes run as a strategy.
 
 A benchmark asks, for each controller, one row per case in the order of the cases.  How they are
-produced is a ``Strategy``; the outcome does not depend on it (``tests/test_bench.py`` checks):
+produced is a ``Strategy``; the outcome does not depend on it (``tests/test_bench.py`` and
+``tests/test_runner.py`` check):
 
 * ``Lockstep`` steps every episode together with ``sim.run_batch``: one batched controller call per
   planning instant across every episode still running.  It needs every row of a batch to get the
