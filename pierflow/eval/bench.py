@@ -100,10 +100,7 @@ def run(names, scenarios, source: dict, workers: int = 2, latency_queries: int |
     for name, given in runner.entries(names):
         job = runner.Job(name, protocol_kwargs(name, controller_kwargs.get(name, {}), proto), proto, given)
         code = code_digest(name, given)   # before the run: the code that is about to be used
-        with using(threads):
-            ctrl = job.load()             # once: for the episodes (forked workers inherit it) and the latency
-            rows, info = runner.run_job(job, scenarios, runner.pick(mode, ctrl, name, workers, batch_size),
-                                        ctrl, progress)
+        rows, info, ctrl = runner.evaluate_job(job, scenarios, mode, workers, batch_size, threads, progress)
         summary = {**summarize(rows), **info, **_latency(ctrl, latency_queries, latency_threads),
                    "code_sha256": code}
         if job.kwargs:

@@ -263,9 +263,17 @@ def evaluate(name: str, scenarios, workers: int = 2, controller_kwargs: dict | N
     instead of loading ``name``.
     """
     job = Job(name, dict(controller_kwargs or {}), protocol, controller)
+    return evaluate_job(job, scenarios, mode, workers, batch_size, threads, progress)[:2]
+
+
+def evaluate_job(job: Job, scenarios, mode="auto", workers: int = 2, batch_size: int | None = None,
+                 threads: int | None = 1, progress: bool = True):
+    """``(rows, info, controller)``: ``evaluate`` for a ``Job``, with the controller it loaded once
+    (the strategy's forked workers inherit it; the benchmark then times its latency)."""
     with torch_threads.using(threads):
         ctrl = job.load()
-        return run_job(job, scenarios, pick(mode, ctrl, name, workers, batch_size), ctrl, progress)
+        rows, info = run_job(job, scenarios, pick(mode, ctrl, job.name, workers, batch_size), ctrl, progress)
+    return rows, info, ctrl
 
 
 # ----------------------------------------------------------------------------------------
