@@ -66,7 +66,9 @@ class ControllerSpec:
     filter's ``settings`` (``None``: ``shield.DEFAULTS``).  ``edge_floor``: the floor of its edge
     latency model as a fraction of the mean (our choice; Table III gives no minimum);
     ``edge_from``: the controller whose edge profile it takes, scaled by the two rows' Table II
-    latencies when the paper times both (the same network otherwise).
+    latencies when the paper times both (the same network otherwise).  ``protocol_keywords``:
+    the factory keywords an evaluation protocol sets, ``{keyword: protocol field}`` (the CBF's
+    ``margin`` is the protocol's ``cbf_margin_m``); explicit keywords win.
     """
 
     name: str
@@ -83,10 +85,12 @@ class ControllerSpec:
     paper: PaperFigures = field(default_factory=PaperFigures)
     edge_floor: float | None = None
     edge_from: str | None = None
+    protocol_keywords: Mapping | None = None
 
     def __post_init__(self):
-        if self.settings is not None:
-            object.__setattr__(self, "settings", MappingProxyType(dict(self.settings)))
+        for name in ("settings", "protocol_keywords"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, MappingProxyType(dict(getattr(self, name))))
 
 
 def _shielded(of: ControllerSpec, settings: Mapping | None = None) -> ControllerSpec:
@@ -119,6 +123,7 @@ _BUILT_IN = (
     ControllerSpec("mpc-single-start", "pierflow.expert.mpc:make_single_start", label="MPC (single start)",
                    color="0.55"),
     ControllerSpec("cbf", "pierflow.policies.cbf:make_controller", label="CBF", color="tab:orange", edge_floor=0.8,
+                   protocol_keywords={"margin": "cbf_margin_m"},
                    paper=PaperFigures(table2=(87.15, 0.00, 12.85, 0.309, 0.18, 0.18),
                                       table3=_table3((3.27, 3.75), (3.36, 3.82), (3.27, 3.94), (3.39, 4.20)))),
     ControllerSpec("cbf-half-margin", "pierflow.policies.cbf:make_half_margin", label="CBF (margin d_safe/2)",

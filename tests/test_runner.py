@@ -114,13 +114,14 @@ def test_an_evaluation_that_fails_restores_the_thread_count(monkeypatch):
         threads.set_threads(1)
 
 
-def test_a_protocol_gives_a_controller_the_keywords_its_factory_declares():
+def test_a_protocol_gives_a_controller_the_keywords_its_spec_declares():
     assert bench.protocol_kwargs("cbf", {}, "paper") == {"margin": 0.2}
     assert bench.protocol_kwargs("cbf", {}, "lenient-15s") == {"margin": pytest.approx(0.1)}
     assert bench.protocol_kwargs("cbf", {"margin": 0.05}, "paper") == {"margin": 0.05}   # explicit wins
     assert bench.protocol_kwargs("cbf-half-margin", {}, "paper") == {}
     assert bench.protocol_kwargs("mpc", {"solver": "ipopt"}, "paper") == {"solver": "ipopt"}
     assert bench.protocol_kwargs("not-a-controller", {}, "paper") == {}
+    assert registry.lookup("cbf").protocol_keywords == {"margin": "cbf_margin_m"}   # written once, in the registry
 
 
 def test_the_evaluation_modules_name_no_controller():

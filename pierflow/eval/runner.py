@@ -32,7 +32,6 @@ Seeds and order belong to the cases, not to the workers, so any grouping gives t
 """
 from __future__ import annotations
 
-import importlib
 import multiprocessing as mp
 import sys
 import time
@@ -45,7 +44,7 @@ from ..env import protocol as protocols
 from ..env.controller import Controller
 from ..env.sim import run_batch, run_episode
 from ..errors import PierflowError
-from ..registry import REGISTRY, factory, load_controller
+from ..registry import REGISTRY, load_controller, lookup
 from .results import BenchError
 from .stats import summarize_ms
 
@@ -299,30 +298,14 @@ def entries(names) -> list[tuple[str, Controller | None]]:
 
 
 def protocol_kwargs(name: str, kwargs: dict, protocol=None) -> dict:
-    """The controller keywords a protocol implies; explicit keywords win.  A factory declares them
-    as ``protocol_keywords = {keyword: protocol field}`` (the CBF's ``margin`` is the protocol's
-    ``cbf_margin_m``)."""
+    """The controller keywords a protocol implies (its spec's ``protocol_keywords``, the CBF's
+    ``margin`` from the protocol's ``cbf_margin_m``); explicit keywords win."""
     kwargs = dict(kwargs)
     proto = protocols.get(protocol)
-    for key, attr in (getattr(_factory(name), "protocol_keywords", None) or {}).items():
+    spec = lookup(name)
+    for key, attr in ((spec and spec.protocol_keywords) or {}).items():
         kwargs.setdefault(key, getattr(proto, attr))
     return kwargs
-
-
-def _factory(name: str):
-    """The callable that builds controller ``name``, or ``None`` when it cannot be found here
-    (``load_controller`` then says why, in its own words)."""
-    try:
-        if name not in REGISTRY:
-            return factory(name)
-        target = REGISTRY[name]
-        target = target if isinstance(target, str) else getattr(target, "factory", target)
-        if callable(target):
-            return target
-        module, _, attr = target.partition(":")
-        return getattr(importlib.import_module(module), attr)
-    except (PierflowError, ImportError, AttributeError):
-        return None
 
 
 def rerun(rows, name: str, controller_kwargs: dict | None = None, protocol=None):

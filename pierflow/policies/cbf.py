@@ -269,9 +269,8 @@ def make_controller(**kwargs) -> CBFController:
     return CBFController(**kwargs)
 
 
-# the benchmark gives ``cbf`` the evaluation protocol's margin unless its keywords name one
-# (``pierflow.eval.runner.protocol_kwargs``); ``cbf-half-margin`` fixes its own
-make_controller.protocol_keywords = {"margin": "cbf_margin_m"}
+# the benchmark gives ``cbf`` the evaluation protocol's margin unless its keywords name one (its
+# spec's ``protocol_keywords``, ``pierflow.eval.runner.protocol_kwargs``); ``cbf-half-margin`` fixes its own
 
 
 def make_half_margin(**kwargs) -> CBFController:
