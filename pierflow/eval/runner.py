@@ -1,7 +1,8 @@
 """Running one controller's episodes: one episode loop, and where the episodes run as a strategy.
 
 A benchmark asks, for each controller, one row per case in the order of the cases.  How they are
-produced is a ``Strategy``; the outcome does not depend on it (``tests/test_bench.py`` checks):
+produced is a ``Strategy``; the outcome does not depend on it (``tests/test_bench.py`` and
+``tests/test_runner.py`` check):
 
 * ``Lockstep`` steps every episode together with ``sim.run_batch``: one batched controller call per
   planning instant across every episode still running.  It needs every row of a batch to get the
@@ -31,7 +32,6 @@ Seeds and order belong to the cases, not to the workers, so any grouping gives t
 """
 from __future__ import annotations
 
-import importlib
 import multiprocessing as mp
 import sys
 import time
@@ -44,7 +44,7 @@ from ..env import protocol as protocols
 from ..env.controller import Controller
 from ..env.sim import run_batch, run_episode
 from ..errors import PierflowError
-from ..registry import REGISTRY, factory, load_controller
+from ..registry import REGISTRY, load_controller, lookup
 from .results import BenchError
 from .stats import summarize_ms
 
@@ -262,9 +262,17 @@ def evaluate(name: str, scenarios, workers: int = 2, controller_kwargs: dict | N
     instead of loading ``name``.
     """
     job = Job(name, dict(controller_kwargs or {}), protocol, controller)
+    return evaluate_job(job, scenarios, mode, workers, batch_size, threads, progress)[:2]
+
+
+def evaluate_job(job: Job, scenarios, mode="auto", workers: int = 2, batch_size: int | None = None,
+                 threads: int | None = 1, progress: bool = True):
+    """``(rows, info, controller)``: ``evaluate`` for a ``Job``, with the controller it loaded once
+    (the strategy's forked workers inherit it; the benchmark then times its latency)."""
     with torch_threads.using(threads):
         ctrl = job.load()
-        return run_job(job, scenarios, pick(mode, ctrl, name, workers, batch_size), ctrl, progress)
+        rows, info = run_job(job, scenarios, pick(mode, ctrl, job.name, workers, batch_size), ctrl, progress)
+    return rows, info, ctrl
 
 
 # ----------------------------------------------------------------------------------------
@@ -290,30 +298,14 @@ def entries(names) -> list[tuple[str, Controller | None]]:
 
 
 def protocol_kwargs(name: str, kwargs: dict, protocol=None) -> dict:
-    """The controller keywords a protocol implies; explicit keywords win.  A factory declares them
-    as ``protocol_keywords = {keyword: protocol field}`` (the CBF's ``margin`` is the protocol's
-    ``cbf_margin_m``)."""
+    """The controller keywords a protocol implies (its spec's ``protocol_keywords``, the CBF's
+    ``margin`` from the protocol's ``cbf_margin_m``); explicit keywords win."""
     kwargs = dict(kwargs)
     proto = protocols.get(protocol)
-    for key, attr in (getattr(_factory(name), "protocol_keywords", None) or {}).items():
+    spec = lookup(name)
+    for key, attr in ((spec and spec.protocol_keywords) or {}).items():
         kwargs.setdefault(key, getattr(proto, attr))
     return kwargs
-
-
-def _factory(name: str):
-    """The callable that builds controller ``name``, or ``None`` when it cannot be found here
-    (``load_controller`` then says why, in its own words)."""
-    try:
-        if name not in REGISTRY:
-            return factory(name)
-        target = REGISTRY[name]
-        target = target if isinstance(target, str) else getattr(target, "factory", target)
-        if callable(target):
-            return target
-        module, _, attr = target.partition(":")
-        return getattr(importlib.import_module(module), attr)
-    except (PierflowError, ImportError, AttributeError):
-        return None
 
 
 def rerun(rows, name: str, controller_kwargs: dict | None = None, protocol=None):

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import shlex
 import time
 from pathlib import Path
 
@@ -28,19 +30,70 @@ def digest(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:12]
 
 
+def command_of(argv) -> str:
+    """The shell line of ``python -m pierflow ARGV``."""
+    return "python -m pierflow " + shlex.join(str(a) for a in argv)
+
+
+# the modules whose sub-commands a step runs: the same ``add_cli`` registrations as the command line's
+# (``cli.CLI_MODULES``, which imports this package and so cannot be imported from it)
+STEP_COMMANDS = ("expert.collect", "expert.dataset", "policies.train", "policies.networks", "eval.latency",
+                 "eval.bench", "eval.dagger", "eval.ablate", "deploy.command", "viz.outputs", "reproduce.confirm")
+
+
+def _parser():
+    import argparse
+    import importlib
+    parser = argparse.ArgumentParser(prog="python -m pierflow")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in STEP_COMMANDS:
+        importlib.import_module(f"pierflow.{name}").add_cli(sub)
+    return parser
+
+
+def run_command(argv) -> None:
+    """``python -m pierflow ARGV`` in this process, from the repository root (where the recorded
+    commands run from): parsed by the sub-command's own parser, run by its own function, and its
+    markdown and figures drawn after it (``viz.outputs.after_command``), as the command line does."""
+    from ..config import REPO_DIR
+    from ..viz.outputs import after_command
+    here = os.getcwd()
+    try:
+        os.chdir(REPO_DIR)
+        args = _parser().parse_args([str(a) for a in argv])
+        rc = int(args.func(args) or 0)
+        if rc == 0:
+            after_command(args)
+    except SystemExit as exc:            # argparse refused the line: a step built a command that cannot run
+        raise ReproduceError(f"{command_of(argv)}: not a valid command (exit {exc.code})") from None
+    finally:
+        os.chdir(here)
+    if rc:
+        raise ReproduceError(f"{command_of(argv)} exited with status {rc}")
+
+
 class Step:
     """One content-addressed step: ``root/<name>-<hash>/`` with ``step.json`` once complete.
 
-    ``command`` is the stand-alone command that does the same work (recorded, not run).
+    ``argv`` is the ``python -m pierflow`` command that does the step's work (``call``); ``command``
+    is its shell line, recorded in the step's record and the manifest.
     """
 
-    def __init__(self, root: Path, name: str, config: dict, command: str = ""):
+    def __init__(self, root: Path, name: str, config: dict, argv=None):
         self.name = name
         self.config = dict(config, pipeline_version=PIPELINE_VERSION)
         self.hash = digest({"step": name, **self.config})
         self.dir = Path(root) / f"{name}-{self.hash}"
         self.marker = self.dir / "step.json"
-        self.command = command
+        self.argv = [str(a) for a in argv] if argv else []
+
+    @property
+    def command(self) -> str:
+        return command_of(self.argv) if self.argv else ""
+
+    def call(self, argv=None) -> None:
+        """Run the step's command (``run_command``), or ``argv``: a part of it (one block of cases)."""
+        run_command(argv or self.argv)
 
     @property
     def done(self) -> bool:
