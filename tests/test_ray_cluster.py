@@ -145,9 +145,13 @@ def _bench(address: str, out: Path) -> str:
 
 def _reproduce_row(root: Path, ray: str | None = None) -> dict:
     """One benchmark row of ``reproduce`` (``stages.bench_row``), on the cluster with ``ray``."""
-    from pierflow.reproduce import PROFILES, stages
-    cfg = dict(PROFILES["quick"], episodes=4, eval_seed=BENCH["seed"], **({"ray": ray} if ray else {}))
-    rec = stages.bench_row(root, cfg, "mpc", None, log=lambda line: None)
+    from pierflow.reproduce import PROFILES, profiles, stages
+    cfg = profiles.changed(PROFILES["quick"], episodes=4, eval_seed=BENCH["seed"])
+    token = stages.RAY.set(ray)
+    try:
+        rec = stages.bench_row(root, cfg, "mpc", None, log=lambda line: None)
+    finally:
+        stages.RAY.reset(token)
     return {"hash": rec["hash"], "results": rec["outputs"]["results"]}
 
 

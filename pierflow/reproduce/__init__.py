@@ -102,7 +102,7 @@ def _bench_shipped(root, cfg, log) -> dict:
                  *opts]
 
     def work(step):
-        return stages._written(step, paths, stages.ray_option(cfg))
+        return stages._written(step, paths, stages.ray_option())
 
     return run_step(step, work, log)
 
@@ -141,7 +141,7 @@ def _evaluated(root, cfg, models, rows, log) -> dict:
 
 
 def run(profile: str = DEFAULT_PROFILE, root=None, overrides: dict | None = None, only=None, log=print,
-        ship: bool = False, command: str | None = None, ray: str | None = None) -> dict:
+        ship: bool = False, command: str | None = None) -> dict:
     """The pipeline of ``profile``; returns ``{step name: record}`` (config, outputs, wall time).
 
     ``reference``: Table II of the shipped checkpoints on held-out cases (no training).
@@ -150,8 +150,6 @@ def run(profile: str = DEFAULT_PROFILE, root=None, overrides: dict | None = None
     and writes the manifest (``manifest.ship``), which records ``command``.
     """
     cfg = _settings(profile, overrides)
-    if ray:                     # the benchmark rows' episodes on a cluster (stages.ray_option)
-        cfg["ray"] = ray
     root = (Path(root) if root else RESULTS_DIR / "reproduce").resolve()    # the steps' commands run from the repository root
     root.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
@@ -318,8 +316,12 @@ def _cli(args) -> int:
         from .manifest import restore
         restore(Path(args.root) if args.root else RESULTS_DIR / "reproduce", args.restore, profile)
     from ..cluster import Cluster
-    with Cluster(args.ray) if args.ray else contextlib.nullcontext():     # one connection for every step
-        run(profile, root=args.root, overrides=_parse_set(args.set), only=args.only, ship=args.ship,
-            command=_command(args, profile), ray=args.ray)
+    token = stages.RAY.set(args.ray)          # the benchmark rows' episodes on the cluster (stages.ray_option)
+    try:
+        with Cluster(args.ray) if args.ray else contextlib.nullcontext():     # one connection for every step
+            run(profile, root=args.root, overrides=_parse_set(args.set), only=args.only, ship=args.ship,
+                command=_command(args, profile))
+    finally:
+        stages.RAY.reset(token)
     print(f"total wall time {time.perf_counter() - t0:.1f} s")
     return 0

@@ -9,6 +9,7 @@ return ``(checkpoint, step hash)`` for the stages that consume them.
 """
 from __future__ import annotations
 
+import contextvars
 from pathlib import Path
 
 from ..eval.bench import EVALUATION_VERSION
@@ -186,9 +187,9 @@ def bench_row(root, cfg, name: str, model: tuple | None, log, family: str = "eva
     def work(step):
         in_parts = _episode_wise(name, {name: {"checkpoint": model[0]}} if model else {})
         if not in_parts:
-            step.call([*step.argv, *ray_option(cfg)])
+            step.call([*step.argv, *ray_option()])
             return {"results": str(out), "wall_s_all_runs": None}
-        doc = _in_parts(step, cfg["episodes"], extra=ray_option(cfg))
+        doc = _in_parts(step, cfg["episodes"], extra=ray_option())
         # a row resumed from saved parts took the time of all of them (bench.merge sums them)
         return {"results": str(out), "wall_s_all_runs": doc["controllers"][name]["wall_s"]}
 
@@ -206,10 +207,13 @@ def _episode_wise(name: str, kwargs: dict) -> bool:
     return not lockstep or getattr(ctrl, "backend", "torch") == "onnx-int8"
 
 
-def ray_option(cfg) -> list:
-    """``--ray ADDRESS`` for a benchmark command of ``reproduce --ray``: run, not recorded (the rows
-    are the same, so neither the command nor the step's hash holds the executor)."""
-    return ["--ray", cfg["ray"]] if cfg.get("ray") else []
+RAY = contextvars.ContextVar("reproduce_ray", default=None)   # ``reproduce --ray``: the cluster's address
+
+
+def ray_option() -> list:
+    """``--ray ADDRESS`` for a benchmark command of ``reproduce --ray`` (``RAY``): run, not recorded
+    (the rows are the same, so neither the command, the profile nor the step's hash holds it)."""
+    return ["--ray", RAY.get()] if RAY.get() else []
 
 
 def _in_parts(step, cases: int, parts: int = ROW_PARTS, extra=()) -> dict:
