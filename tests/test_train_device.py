@@ -18,6 +18,7 @@ from torch.overrides import TorchFunctionMode
 from pierflow.cli import main
 from pierflow.policies import networks
 from pierflow.policies.train import TrainError, resolve_device, train
+from pierflow.policies.train_config import TrainConfig
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_train import _toy  # noqa: E402
@@ -71,7 +72,7 @@ def toy(tmp_path_factory):
 def test_every_tensor_of_training_follows_the_device(kind, toy, tmp_path):
     watch = DevicelessTensors()
     with watch:
-        s = train(kind, toy, tmp_path / kind, epochs=2, batch_size=64, device="cpu", max_batches=2,
+        s = train(kind, toy, tmp_path / kind, TrainConfig(epochs=2, batch_size=64, device="cpu", max_batches=2),
                   log=lambda *a: None, progress=False)
     assert not watch.found, f"{kind}: tensors made without the training device at {sorted(watch.found)}"
     assert s["device"] == "cpu" and len(s["history"]) == 2
