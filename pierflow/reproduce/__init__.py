@@ -289,7 +289,7 @@ def add_cli(sub) -> None:
                    help="copy the run's checkpoints and results into data/ and write the manifest "
                         "data/results/reproduce_<profile>.json (profiles full and broad)")
     from ..cluster import add_argument as add_ray
-    add_ray(p, "the benchmark and generalisation steps' episodes")
+    add_ray(p, "the collection, benchmark and generalisation steps")
     p.set_defaults(func=_cli)
 
 

@@ -97,7 +97,7 @@ def collect(root, cfg, log, need_files: bool = False) -> tuple[dict, Step]:
     step = collect_step(root, cfg)
 
     def work(step):
-        step.call()
+        step.call([*step.argv, *ray_option()])      # --ray: the same chunks, the same dataset
         return dataset_outputs(step.dir / "dataset.npz")
 
     return run_step(step, work, log, need_files=need_files), step
@@ -211,8 +211,8 @@ RAY = contextvars.ContextVar("reproduce_ray", default=None)   # ``reproduce --ra
 
 
 def ray_option() -> list:
-    """``--ray ADDRESS`` for a benchmark command of ``reproduce --ray`` (``RAY``): run, not recorded
-    (the rows are the same, so neither the command, the profile nor the step's hash holds it)."""
+    """``--ray ADDRESS`` for a collection or benchmark command of ``reproduce --ray`` (``RAY``): run, not recorded
+    (the outputs are the same, so neither the command, the profile nor the step's hash holds it)."""
     return ["--ray", RAY.get()] if RAY.get() else []
 
 
