@@ -294,6 +294,8 @@ def test_the_page_quotes_the_shipped_measurement():
             f"{s['collect']:.2f} |") in page
     assert (f"| bench {doc['episodes']} MPC episodes | {m['bench']['pool']:.1f} | {m['bench']['ray']:.1f} | "
             f"{s['bench']:.2f} |") in page
+    assert f"CPU-seconds per kept rollout ({doc['cpu_s_per_rollout']:.2f} s)" in page
+    assert f"about {round(16000 * doc['cpu_s_per_rollout'] / doc['workers'], -1):.0f} s on two CPUs" in page
     row = doc["projection"]["collect_s"][0]
     assert f"| collect {row['rollouts']} rollouts | " + " | ".join(
         f"{row[str(n)]:.0f} s" for n in doc["projection"]["nodes"]) + " |" in page
