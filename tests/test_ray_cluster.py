@@ -106,6 +106,7 @@ def _interrupted_collection(address: str, out: Path, mark: str) -> dict:
 def drive(outdir: Path) -> None:
     """Everything that needs the cluster; the report the test reads."""
     _loopback_up()
+    (outdir / "netns").write_text(os.readlink("/proc/self/ns/net"))     # for the test's sweep
     os.environ["RAY_AUTH_MODE"] = "disabled"         # as the nodes: a private namespace, no other client
     from pierflow.cluster import Cluster, LocalCluster
     from pierflow.expert import collect
@@ -163,13 +164,46 @@ def _namespace() -> list[str]:
     return ["unshare", "--net", *([] if os.geteuid() == 0 else ["--map-root-user"]), "--"]
 
 
+def _in_namespace(ns: str) -> list[int]:
+    pids = []
+    for d in Path("/proc").iterdir():
+        try:
+            if d.name.isdigit() and os.readlink(d / "ns" / "net") == ns:
+                pids.append(int(d.name))
+        except OSError:
+            continue
+    return pids
+
+
+def _sweep(netns_file: Path, grace_s: float = 10.0) -> int:
+    """SIGKILL every process still in the driver's network namespace after ``grace_s`` (a node of a
+    driver that died before it could stop them); how many there were."""
+    if not netns_file.exists():
+        return 0
+    ns, t0 = netns_file.read_text(), time.monotonic()
+    while _in_namespace(ns) and time.monotonic() - t0 < grace_s:
+        time.sleep(0.2)
+    left = _in_namespace(ns)
+    for pid in left:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+    return len(left)
+
+
 @pytest.fixture(scope="module")
 def cluster_run(tmp_path_factory):
+    """The driver's report; whatever happens to it, nothing of the cluster is left running."""
     outdir = tmp_path_factory.mktemp("ray-cluster")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
-    proc = subprocess.run([*_namespace(), sys.executable, __file__, str(outdir)], env=env, timeout=300,
-                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        proc = subprocess.run([*_namespace(), sys.executable, __file__, str(outdir)], env=env, timeout=300,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    finally:
+        left = _sweep(outdir / "netns")
     assert proc.returncode == 0, proc.stdout[-4000:]
+    assert left == 0, f"{left} processes of the cluster outlived its driver"
     return outdir, json.loads((outdir / "report.json").read_text())
 
 
