@@ -234,6 +234,7 @@ def test_collection_on_the_cluster_is_the_pools(cluster_run, pool_dataset):
 
 
 def test_benchmark_on_the_cluster_repeats_the_pools_episodes(cluster_run):
+    from pierflow.eval import results
     outdir, report = cluster_run
     ray_doc = json.loads(Path(report["bench"]).read_text())
     pool_doc = _bench_doc()
@@ -241,6 +242,7 @@ def test_benchmark_on_the_cluster_repeats_the_pools_episodes(cluster_run):
     for name in BENCH["controllers"]:
         c = ray_doc["controllers"][name]
         assert c["mode"] == "ray" and c["workers"] == 2 and c["cluster"]["nodes"] == 2
+        assert set(c) <= set(results.fields(results.ControllerSummary))    # every field it writes is documented
         assert pool_doc["controllers"][name]["mode"] in ("parallel", "lockstep")
 
 

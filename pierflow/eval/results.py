@@ -108,6 +108,8 @@ class ControllerSummary(_ControllerSummary, total=False):
     threads: int | None
     workers: int
     batch_size: int
+    group_size: int
+    cluster: dict
     wall_s: float
     closed_loop_latency_ms: dict
     network_ms: dict | None
