@@ -141,7 +141,8 @@ def _cli(args) -> int:
     ds = collect(args.rollouts, args.out, args.driver, controller=args.controller, workers=args.workers, seed=args.seed,
                  shard=parse_shard(args.shard), solver=args.solver, perturb_prob=args.perturb, chunk=args.chunk,
                  progress=not args.no_progress, keep_parts=args.keep_parts, command=cmd, protocol=args.protocol,
-                 family=args.family)
+                 family=args.family, ray=args.ray)
     print(f"wrote {args.out}: {ds.summary()}; the driver's outcomes {ds.meta['outcomes']}; "
-          f"{time.perf_counter() - t0:.1f} s with {args.workers} worker(s)")
+          f"{time.perf_counter() - t0:.1f} s " + (f"on Ray ({ds.meta['workers']} CPUs)" if args.ray else
+                                                   f"with {args.workers} worker(s)"))
     return 0
