@@ -387,8 +387,8 @@ class _Pool:
     def result(self, handle) -> dict:
         return handle.result()
 
-    def close(self, handles) -> None:
-        for fut in handles:
+    def close(self, handles, stopped: bool) -> None:
+        for fut in handles:                 # those not started; running ones finish, unread
             fut.cancel()
         self.pool.shutdown()
 
@@ -411,15 +411,19 @@ class _Ray:
     def result(self, handle) -> dict:
         return write_part(self.jobs.pop(handle), *self.cluster.get(handle))
 
-    def close(self, handles) -> None:
-        self.cluster.cancel(handles)
+    def close(self, handles, stopped: bool) -> None:
+        """Stopped (Ctrl-C, an error): cancel the tasks.  Done: leave the few surplus chunks to end
+        unread (cancelling a task that Ray is retrying after a worker died trips Ray itself)."""
+        if stopped:
+            self.cluster.cancel(handles)
+        self.jobs.clear()
 
 
 def _run_parallel(job: Job, book: _Book, runner) -> None:
     """Chunks on ``runner`` (``_Pool`` or ``_Ray``), ``2 * runner.slots`` at a time while more
-    successes are expected to be needed; the rest are cancelled when the target is reached, on
-    an error or on Ctrl-C (a finished part is on disk; an unfinished one was never written)."""
-    next_c, pending = 0, {}
+    successes are expected to be needed; the rest are dropped when the target is reached and
+    cancelled on an error or Ctrl-C (a finished part is on disk; an unfinished one was never written)."""
+    next_c, pending, stopped = 0, {}, True
     try:
         while not book.reached() and not book.stop:
             while len(pending) < 2 * runner.slots and (book.want_more(pending) or not pending):
@@ -433,8 +437,9 @@ def _run_parallel(job: Job, book: _Book, runner) -> None:
                 break
             handle = runner.first(pending)
             book.finished(pending.pop(handle), runner.result(handle))
+        stopped = False
     finally:
-        runner.close(list(pending))
+        runner.close(list(pending), stopped)
 
 
 def _join(job: Job, n_chunks: int, target: int):
