@@ -58,9 +58,29 @@ def _workers(mark: str, title: str) -> list[int]:
     return pids
 
 
+def _stopped_mid_task(pid: int, title: str) -> bool:
+    """Freeze ``pid`` (SIGSTOP) and say whether it is still inside task ``title``'s function.
+
+    Ray puts a worker's title back to ``ray::IDLE`` as soon as the function returns, before it
+    stores the outputs and replies; so a worker frozen with the task's title has sent nothing yet,
+    and killing it is a worker dying mid-task.  A kill that lands after the reply instead trips a
+    check in Ray 2.60's task manager ("Tried to complete task that was not pending").  A worker
+    frozen too late is let go (SIGCONT)."""
+    os.kill(pid, signal.SIGSTOP)
+    stat = Path(f"/proc/{pid}/stat")
+    for _ in range(200):                                 # the stop is delivered asynchronously
+        if stat.read_text().rsplit(")", 1)[1].split()[0] in "Tt":
+            break
+        time.sleep(0.005)
+    if Path(f"/proc/{pid}/cmdline").read_bytes().startswith(f"ray::{title}".encode()):
+        return True
+    os.kill(pid, signal.SIGCONT)
+    return False
+
+
 class Killer(threading.Thread):
-    """Kills the first worker seen running ``title`` (SIGKILL), once, as soon as it is seen: started
-    before the run, it sees a task within 20 ms of its start, long before the chunk is done."""
+    """Kills the first worker seen inside task ``title`` (SIGKILL), once, while the task's function
+    runs (``_stopped_mid_task``): started before the run, it sees a task within 20 ms of its start."""
 
     def __init__(self, mark: str, title: str):
         super().__init__(daemon=True)
@@ -70,10 +90,14 @@ class Killer(threading.Thread):
 
     def run(self) -> None:
         while not self.done.is_set() and self.killed is None:
-            pids = _workers(self.mark, self.title)
-            if pids:
-                os.kill(pids[0], signal.SIGKILL)
-                self.killed = pids[0]
+            for pid in _workers(self.mark, self.title):
+                try:
+                    if _stopped_mid_task(pid, self.title):
+                        os.kill(pid, signal.SIGKILL)
+                        self.killed = pid
+                        break
+                except OSError:                          # it ended meanwhile
+                    continue
             time.sleep(0.02)
 
 
