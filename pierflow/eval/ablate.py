@@ -28,9 +28,9 @@ from ..config import quick_or
 from ..env import protocol as protocols
 from ..errors import PierflowError
 from ..io import atomic_write_json, read_json
-from ..registry import load_controller, unshielded
+from ..registry import unshielded
 from ..threads import using
-from . import bench
+from . import bench, runner
 from . import latency as lat
 from .stats import machine_info
 
@@ -106,13 +106,13 @@ def run(scenarios, source: dict, groups=GROUPS, steps=STEPS, candidates=CANDIDAT
 def _variant(name, kw, scenarios, proto, latency_queries, batch_size, progress, threads) -> dict:
     """One variant: its episodes in lockstep, their summary, its single-query latency, its failures."""
     t0 = time.perf_counter()
-    eps, info = bench.evaluate(name, scenarios, controller_kwargs=kw, mode="lockstep", batch_size=batch_size,
-                               progress=progress, threads=threads, protocol=proto)
+    job = runner.Job(name, dict(kw), proto)
+    eps, info, ctrl = runner.evaluate_job(job, scenarios, "lockstep", batch_size=batch_size, threads=threads,
+                                          progress=progress)   # the controller, loaded once, is timed below
     summary = bench.summarize(eps)
     summary.update(info)
     if latency_queries:
         with using(None):                 # controller_block fixes its own count; ours comes back after
-            ctrl = load_controller(name, **kw)
             block = lat.controller_block(ctrl, latency_queries, threads=1)
         summary["latency_ms"], summary["network_ms"] = block["latency_ms"], block["network_ms"]
         ck = getattr(ctrl, "checkpoint_config", None)
