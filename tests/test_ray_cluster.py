@@ -42,20 +42,23 @@ def _loopback_up() -> None:
         fcntl.ioctl(s, 0x8914, struct.pack("16sH14s", b"lo", flags | 0x1, bytes(14)))
 
 
-def _workers(mark: str, title: str) -> list[int]:
-    """Pids of this cluster's worker processes (environment ``MARK=mark``) running task ``title``."""
+def _pids(keep) -> list[int]:
+    """Pids of this machine's processes for which ``keep(Path("/proc/PID"))`` holds (one that ends
+    while it is read is left out)."""
     pids = []
     for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
         try:
-            if not (d / "cmdline").read_bytes().startswith(f"ray::{title}".encode()):
-                continue
-            if f"{MARK}={mark}".encode() in (d / "environ").read_bytes().split(b"\0"):
+            if d.name.isdigit() and keep(d):
                 pids.append(int(d.name))
         except OSError:
             continue
     return pids
+
+
+def _workers(mark: str, title: str) -> list[int]:
+    """Pids of this cluster's worker processes (environment ``MARK=mark``) running task ``title``."""
+    return _pids(lambda d: (d / "cmdline").read_bytes().startswith(f"ray::{title}".encode())
+                 and f"{MARK}={mark}".encode() in (d / "environ").read_bytes().split(b"\0"))
 
 
 def _stopped_mid_task(pid: int, title: str) -> bool:
@@ -189,14 +192,7 @@ def _namespace() -> list[str]:
 
 
 def _in_namespace(ns: str) -> list[int]:
-    pids = []
-    for d in Path("/proc").iterdir():
-        try:
-            if d.name.isdigit() and os.readlink(d / "ns" / "net") == ns:
-                pids.append(int(d.name))
-        except OSError:
-            continue
-    return pids
+    return _pids(lambda d: os.readlink(d / "ns" / "net") == ns)
 
 
 def _sweep(netns_file: Path, grace_s: float = 10.0) -> int:
